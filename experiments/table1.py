@@ -77,7 +77,11 @@ def main() -> None:
   p.add_argument("--algos", default="swil")
   p.add_argument("--seeds", type=int, default=5)
   p.add_argument("--steps", type=int, default=1_000_000)
-  p.add_argument("--preset", default=None, help="extra named preset, e.g. cpu")
+  p.add_argument("--preset", default=None,
+                 help="extra named preset of swil_jax.train.PRESETS, e.g. fast (GPU) or cpu")
+  p.add_argument("--checkpoint-every", type=int, default=0,
+                 help="env steps between checkpoints; 0 (default): none, a cell is redone "
+                      "whole if it is cut off (humanoid's replay alone is ~10 GB at 5 seeds)")
   p.add_argument("--results", default="experiments/results/table1")
   p.add_argument("--work", default="runs/table1")
   p.add_argument("--max-seconds", type=float, default=None,
@@ -94,7 +98,7 @@ def main() -> None:
             print("[stop] time budget reached", flush=True)
             break
           cfg = common.base_config(env, preset=a.preset, algo=algo, num_demos=d,
-                                   total_steps=a.steps)
+                                   total_steps=a.steps, checkpoint_every=a.checkpoint_every)
           common.run_cell(cell_name(env, algo, d), cfg, seeds=a.seeds, results=results,
                           work=work)
   if results.exists():

@@ -264,7 +264,8 @@ def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: imitation.ImitationRe
       disc_updates=disc_updates, prefill_iters=0, periods_per_chunk=iters,
       num_chunks=max(1, math.ceil(cfg.total_steps / chunk_steps)),
       eval_every_chunks=max(1, round(cfg.eval_every / chunk_steps)),
-      checkpoint_every_chunks=max(1, round(cfg.checkpoint_every / chunk_steps)))
+      checkpoint_every_chunks=(max(1, round(cfg.checkpoint_every / chunk_steps))
+                               if cfg.checkpoint_every else 0))
 
   def ctx_for(sac_state: sac_lib.SACState) -> imitation.PolicyContext:
     return imitation.PolicyContext(

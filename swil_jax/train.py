@@ -96,7 +96,9 @@ def make_schedule(cfg: TrainConfig, uses_updates: bool = True) -> Schedule:
   return Schedule(num_envs=e, grad_updates=g, iters_per_period=p, disc_updates=d,
                   prefill_iters=prefill, periods_per_chunk=per_chunk, num_chunks=chunks,
                   eval_every_chunks=max(1, round(cfg.eval_every / chunk_steps)),
-                  checkpoint_every_chunks=max(1, round(cfg.checkpoint_every / chunk_steps)))
+                  # 0 = never (cfg.checkpoint_every == 0: no checkpoints, not even the final one).
+                  checkpoint_every_chunks=(max(1, round(cfg.checkpoint_every / chunk_steps))
+                                           if cfg.checkpoint_every else 0))
 
 
 # ----------------------------------------------------------------------------- validation
@@ -191,7 +193,7 @@ def validate(cfg: TrainConfig, *, seeds: int = 1, devices: Optional[Sequence[Any
   positive = {
       "num_envs": cfg.num_envs, "total_steps": cfg.total_steps, "buffer_size": cfg.buffer_size,
       "eval_episodes": cfg.eval_episodes, "log_every": cfg.log_every,
-      "eval_every": cfg.eval_every, "checkpoint_every": cfg.checkpoint_every,
+      "eval_every": cfg.eval_every,
       "keep_checkpoints": cfg.keep_checkpoints, "num_demos": cfg.num_demos,
       "subsample": cfg.subsample, "env.episode_length": cfg.env.episode_length,
       "env.action_repeat": cfg.env.action_repeat, "sac.batch_size": cfg.sac.batch_size,
@@ -206,6 +208,9 @@ def validate(cfg: TrainConfig, *, seeds: int = 1, devices: Optional[Sequence[Any
                   "sac.init_alpha": cfg.sac.init_alpha, "disc.learning_rate": cfg.disc.learning_rate,
                   "sac.reward_scale": abs(cfg.sac.reward_scale)}.items():
     need(math.isfinite(v) and v > 0, f"{name} must be a positive number, got {v!r}")
+  need(isinstance(cfg.checkpoint_every, int) and cfg.checkpoint_every >= 0,
+       f"checkpoint_every must be a non-negative integer (0 = no checkpoints), got "
+       f"{cfg.checkpoint_every!r}")
   need(cfg.learning_starts >= 0, f"learning_starts must be >= 0, got {cfg.learning_starts}")
   need(0.0 <= cfg.sac.discount <= 1.0, f"sac.discount must be in [0, 1], got {cfg.sac.discount}")
   need(0.0 < cfg.sac.tau <= 1.0, f"sac.tau must be in (0, 1], got {cfg.sac.tau}")
@@ -611,7 +616,7 @@ def train(cfg: TrainConfig, *, seeds: int = 1, out_dir: Optional[str] = None,
     lines.append(line)
     if run is not None:
       run.append_metrics(line)
-      if (c + 1) % sched.checkpoint_every_chunks == 0 or final:
+      if sched.checkpoint_every_chunks and ((c + 1) % sched.checkpoint_every_chunks == 0 or final):
         run.checkpointer.save(c + 1, state, {"chunk": c + 1, "env_steps": env_steps})
     bar.update(env_steps, line["steps_per_sec"], last_eval)
   bar.close()
@@ -643,6 +648,10 @@ PRESETS: dict[str, dict[str, Any]] = {
     "hopper": {"env": {"name": "hopper"}, "num_envs": 128},
     "humanoid": {"env": {"name": "humanoid"}, "num_envs": 128},
     "walker2d": {"env": {"name": "walker2d"}, "num_envs": 128},
+    # GPU table runs (experiments/table1.py --preset fast): the paper's replay ratio
+    # (UTD 1 x batch 256 = 256 samples per env step) as UTD 0.25 x batch 1024, i.e. 4x
+    # fewer sequential SAC updates; eval every 100k steps.
+    "fast": {"utd_ratio": 0.25, "sac": {"batch_size": 1024}, "eval_every": 100_000},
     # CPU-sized: finishes in minutes on 2 cores and shows learning.
     "cpu": {"env": {"backend": "positional"}, "num_envs": 16, "total_steps": 60_000,
             "utd_ratio": 0.25, "learning_starts": 2_000, "buffer_size": 100_000,

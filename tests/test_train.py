@@ -130,3 +130,19 @@ def test_cli_refuses_existing_run_dir(tmp_path):
 def test_config_rejects_unknown_keys():
   with pytest.raises(train.ConfigError, match="unknown config key 'sac.gamma'"):
     train.config_from_dict({"sac": {"gamma": 0.9}})
+
+
+def test_checkpoint_every_zero_writes_no_checkpoint_and_the_same_run(tmp_path):
+  """checkpoint_every=0 (table1's default: a 5-seed humanoid replay is ~10 GB) saves
+  nothing, not even the final step, and trains exactly the same run."""
+  cfg = tiny(total_steps=756)
+  off = train.train(dataclasses.replace(cfg, checkpoint_every=0), out_dir=str(tmp_path / "off"))
+  on = train.train(cfg, out_dir=str(tmp_path / "on"))
+  assert on.schedule.checkpoint_every_chunks >= 1 and off.schedule.checkpoint_every_chunks == 0
+  assert sorted(p.name for p in (tmp_path / "on" / "checkpoints").iterdir() if p.name.isdigit())
+  off_ckpt = tmp_path / "off" / "checkpoints"
+  assert not off_ckpt.exists() or not [p for p in off_ckpt.iterdir() if p.name.isdigit()]
+  assert (tmp_path / "off" / "summary.json").exists()
+  assert _strip_time(off.metrics) == _strip_time(on.metrics)
+  with pytest.raises(train.ConfigError, match="checkpoint_every must be a non-negative"):
+    train.train(dataclasses.replace(cfg, checkpoint_every=-1))
