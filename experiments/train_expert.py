@@ -245,6 +245,35 @@ def get_preset(env: str, algo: str, kind: str = "auto", *,
   return kind, preset
 
 
+def override_preset(preset: Preset, assignments: list[str]) -> Preset:
+  """Applies FIELD=VALUE strings (parsed with the field's type) to a preset."""
+  fields = {f.name: f for f in dataclasses.fields(preset)}
+  changes = {}
+  for a in assignments:
+    name, sep, value = a.partition("=")
+    if not sep or name not in fields or name == "source":
+      raise ValueError(f"--set {a!r}: expected FIELD=VALUE with FIELD one of "
+                       f"{', '.join(n for n in fields if n != 'source')}")
+    old = getattr(preset, name)
+    try:
+      if isinstance(old, bool):
+        if value.lower() not in ("true", "false", "1", "0"):
+          raise ValueError(value)
+        changes[name] = value.lower() in ("true", "1")
+      elif isinstance(old, tuple):
+        changes[name] = tuple(int(v) for v in value.split(","))
+      else:
+        changes[name] = type(old)(value)
+    except ValueError:
+      raise ValueError(f"--set {a!r}: {value!r} is not a valid "
+                       f"{type(old).__name__} for {name}") from None
+  if not changes:
+    return preset
+  note = ", ".join(f"{k}={v}" for k, v in changes.items())
+  return dataclasses.replace(preset, **changes,
+                             source=f"{preset.source} [overridden: {note}]")
+
+
 def policy_spec(preset: Preset, obs_size: int, action_size: int
                 ) -> brax_compat.PolicySpec:
   """The network description saved next to the policy params."""
@@ -494,10 +523,16 @@ def main(argv: Optional[list[str]] = None) -> int:
   parser.add_argument("--out", default=None,
                       help="expert dir (default runs/experts/<env>)")
   parser.add_argument("--seed", type=int, default=0)
+  parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                      help="override one preset field, e.g. --set num_envs=32 (repeatable)")
   args = parser.parse_args(argv)
   algo = args.algo or DEFAULT_ALGO[args.env]
   kind, preset = get_preset(args.env, algo, args.preset, steps=args.steps,
                             num_evals=args.num_evals)
+  try:
+    preset = override_preset(preset, args.set)
+  except ValueError as e:
+    parser.error(str(e))
   out = args.out or os.path.join("runs", "experts", args.env)
   command = shlex.join(["python", "experiments/train_expert.py",
                         *(sys.argv[1:] if argv is None else argv)])
