@@ -272,6 +272,7 @@ out(returns=[m["eval_return_mean"] for m in r.metrics], mesh=r.state.sac.log_alp
 """
 
 
+@pytest.mark.slow  # minutes; CI keeps the equivalence tests (CI ran 1114 s with it in)
 def test_env_sharded_sac_learns_pendulum():
   """4 envs on 4 devices (1 each), batch 64 = 4 x 16: the pmean'd SAC still learns."""
   r = _run(LEARNS_BODY, x64=False)
