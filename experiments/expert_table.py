@@ -82,9 +82,13 @@ def env_row(env_dir: pathlib.Path) -> Optional[dict]:
   timings = expert.get("timings", {})
   device = (expert.get("device") or {}).get("device_kind") or \
       (meta.get("device") or {}).get("device_kind", "?")
+  scripted = not expert and not meta.get("expert_dir") and meta.get("expert")
+  if scripted:  # e.g. the pendulum's PD controller: nothing was trained
+    device, curve = "- (no training)", []
   return {
       "env": meta["env"],
-      "algo": (expert.get("algo") or policy.get("algo") or "?").upper(),
+      "algo": (meta["expert"] if scripted else
+               (expert.get("algo") or policy.get("algo") or "?").upper()),
       "steps": expert.get("env_steps"),
       "status": expert.get("status", "?"),
       "device": device,
@@ -96,7 +100,7 @@ def env_row(env_dir: pathlib.Path) -> Optional[dict]:
       "full_fraction": meta.get("full_episode_fraction"),
       "best_eval": policy.get("eval_return"),
       "best_eval_steps": policy.get("env_steps"),
-      "plateau": plateau(curve),
+      "plateau": "- (scripted)" if scripted else plateau(curve),
       "backend": meta.get("backend"),
       "demos_mb": (env_dir / "demos.npz").stat().st_size / 1e6
                   if (env_dir / "demos.npz").is_file() else None,
@@ -127,9 +131,10 @@ def render_table(data_root: pathlib.Path) -> str:
         f"{r['best_eval']:.1f} ({_fmt_steps(r['best_eval_steps'])})")
     full = "?" if r["full_fraction"] is None else f"{r['full_fraction']:.2f}"
     mb = "?" if r["demos_mb"] is None else f"{r['demos_mb']:.1f}"
+    trained = (f"{r['algo']}, {_fmt_steps(r['steps'])} ({r['status']})"
+               if r["steps"] is not None else r["algo"])
     lines.append(
-        f"| {r['env']} ({r['backend']}) | {r['algo']}, "
-        f"{_fmt_steps(r['steps'])} ({r['status']}) | {r['device']} | {wall} | "
+        f"| {r['env']} ({r['backend']}) | {trained} | {r['device']} | {wall} | "
         f"{r['return_mean']:.1f} +/- {r['return_std']:.1f} (n={r['episodes']})"
         f" | {full} | {best} | {r['plateau']} | {mb} |")
   return head + "\n".join(lines) + "\n"

@@ -332,3 +332,35 @@ def test_plateau_rule():
   assert table.plateau(curve([(0, 5), (5e6, 1000), (9e6, 1), (10e6, 900)])
                        ) == "falling (-10.0%)"
   assert table.plateau(curve([(0, 5), (10e6, 900)])).startswith("n/a")
+
+
+def test_expert_table_row_of_scripted_demos(tmp_path):
+  """Demos of a controller (no expert_dir, no training files) say so in the table."""
+  table = _load_script("expert_table")
+  d = tmp_path / "pendulum"
+  d.mkdir()
+  (d / "metadata.json").write_text(json.dumps({
+      "env": "inverted_pendulum", "backend": "positional", "expert": "scripted PD",
+      "return_mean": 1000.0, "return_std": 0.0, "num_episodes": 10}))
+  row = table.env_row(d)
+  assert (row["algo"], row["device"], row["plateau"]) == (
+      "scripted PD", "- (no training)", "- (scripted)")
+  text = table.render_table(tmp_path)
+  assert "| inverted_pendulum (positional) | scripted PD | - (no training) |" in text
+  assert "1000.0 +/- 0.0 (n=10)" in text
+
+
+def test_train_expert_set_overrides_preset_fields():
+  te = _load_script("train_expert")
+  _, base = te.get_preset("hopper", "sac", "gpu")
+  p = te.override_preset(base, ["num_envs=32", "batch_size=256", "reward_scaling=5",
+                                "normalize_observations=false", "hidden_layer_sizes=64,64"])
+  assert (p.num_envs, p.batch_size, p.reward_scaling, p.normalize_observations,
+          p.hidden_layer_sizes) == (32, 256, 5.0, False, (64, 64))
+  assert p.grad_updates_per_step == base.grad_updates_per_step
+  assert "overridden: num_envs=32" in p.source
+  assert te.override_preset(base, []) is base
+  for bad, msg in (("num_env=3", "FIELD one of"), ("num_envs=x", "not a valid int"),
+                   ("source=x", "FIELD one of"), ("normalize_observations=maybe", "bool")):
+    with pytest.raises(ValueError, match=msg):
+      te.override_preset(base, [bad])
