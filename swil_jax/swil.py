@@ -84,7 +84,8 @@ def make_swil(cfg: Any, obs_size: int, action_size: int) -> imitation.ImitationR
 
   def reward(state: SWILState, batch_t: Transition, ctx: PolicyContext) -> jax.Array:
     del ctx
-    return sw.cache_reward(state.cache, project_q(state, batch_t), scale=rcfg.scale)
+    return (sw.cache_reward(state.cache, project_q(state, batch_t), scale=rcfg.scale)
+            + rcfg.offset)
 
   def observe(state: SWILState, fresh: Transition, ctx: PolicyContext):
     if not rcfg.replace_atoms:

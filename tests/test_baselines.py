@@ -385,3 +385,24 @@ def test_baseline_trains_inverted_pendulum_with_finite_metrics(algo, pendulum_de
   else:
     assert "disc_loss" in last and "disc_accuracy" in last
   assert np.all(np.isfinite(r.eval_returns)) and r.eval_returns.shape == (1, 2)
+
+
+def test_swil_reward_offset_adds_a_constant_per_step():
+  """reward.offset (the survival bonus) shifts every SWIL reward by exactly itself,
+  before and after the projection net and atoms exist."""
+  cfg = _cfg(reward=RewardConfig(num_atoms=8), disc=DiscConfig(hidden=(8,), batch_size=8))
+  plain = imitation.make("swil", cfg, O, A)
+  shifted = imitation.make("swil", dataclasses.replace(
+      cfg, reward=RewardConfig(num_atoms=8, offset=0.25)), O, A)
+  expert = _batch(5, 32, shift=1.0)
+  state = plain.init(jax.random.key(0), expert)
+  t = _batch(6, 16)
+  np.testing.assert_allclose(shifted.reward(state, t, PolicyContext()),
+                             np.asarray(plain.reward(state, t, PolicyContext())) + 0.25,
+                             rtol=0, atol=1e-6)
+  state, _ = plain.update(state, _batch(7, 8), _batch(8, 8, shift=1.0), jax.random.key(1),
+                          PolicyContext())
+  base = np.asarray(plain.reward(state, t, PolicyContext()))
+  assert np.std(base) > 0   # real atom-replacement rewards, not a constant
+  np.testing.assert_allclose(shifted.reward(state, t, PolicyContext()), base + 0.25,
+                             rtol=0, atol=1e-6)
