@@ -180,8 +180,7 @@ def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: imitation.ImitationRe
       num_envs=0, grad_updates=bcfg.steps_per_chunk, iters_per_period=1, disc_updates=0,
       prefill_iters=0, periods_per_chunk=1, num_chunks=chunks,
       eval_every_chunks=max(1, round(cfg.eval_every / bcfg.steps_per_chunk)),
-      checkpoint_every_chunks=(max(1, round(cfg.checkpoint_every / bcfg.steps_per_chunk))
-                               if cfg.checkpoint_every else 0))
+      checkpoint_every_chunks=train_lib.checkpoint_chunks(cfg.checkpoint_every, bcfg.steps_per_chunk))
 
   def init(key: jax.Array, expert: Transition) -> BCState:
     k_sac, key = jax.random.split(key)

@@ -71,8 +71,9 @@ class RewardConfig:
   # Added to every SWIL reward (after `scale`), per env step: offset > 0 is a survival
   # bonus. The SWIL reward averages ~0 while SAC's entropy term alpha * H turns negative
   # at the default target entropy (-|A|), so with fall terminations ending an episode
-  # early can pay. A lever to test, not a fix: on hopper (CPU, 150k steps, 1 seed,
-  # experiments/results/diag/README.md) offsets 0.05 and 0.2 collapsed like 0 did.
+  # early can pay. A lever to test, not a fix: on hopper (CPU, 150k steps, 1 seed each,
+  # experiments/results/diag/README.md) all of 0, 0.05, 0.2 dipped to ~230 mid-run and
+  # ended at 257, 2111, 1074: too noisy to pick a default.
   offset: float = 0.0
   # Measure each slice in units of its (pooled policy + expert) atom std, so the reward
   # does not grow with the projection net's weights (the max-SW loss is unbounded).

@@ -264,8 +264,7 @@ def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: imitation.ImitationRe
       disc_updates=disc_updates, prefill_iters=0, periods_per_chunk=iters,
       num_chunks=max(1, math.ceil(cfg.total_steps / chunk_steps)),
       eval_every_chunks=max(1, round(cfg.eval_every / chunk_steps)),
-      checkpoint_every_chunks=(max(1, round(cfg.checkpoint_every / chunk_steps))
-                               if cfg.checkpoint_every else 0))
+      checkpoint_every_chunks=train_lib.checkpoint_chunks(cfg.checkpoint_every, chunk_steps))
 
   def ctx_for(sac_state: sac_lib.SACState) -> imitation.PolicyContext:
     return imitation.PolicyContext(

@@ -80,6 +80,11 @@ class Schedule:
     return self.prefill_env_steps + self.num_chunks * self.chunk_env_steps
 
 
+def checkpoint_chunks(checkpoint_every: int, chunk_steps: int) -> int:
+  """Chunks between checkpoints; 0 = never (checkpoint_every == 0: not even the final one)."""
+  return max(1, round(checkpoint_every / chunk_steps)) if checkpoint_every else 0
+
+
 def make_schedule(cfg: TrainConfig, uses_updates: bool = True) -> Schedule:
   e = cfg.num_envs
   g = max(1, round(e * cfg.utd_ratio))
@@ -96,9 +101,7 @@ def make_schedule(cfg: TrainConfig, uses_updates: bool = True) -> Schedule:
   return Schedule(num_envs=e, grad_updates=g, iters_per_period=p, disc_updates=d,
                   prefill_iters=prefill, periods_per_chunk=per_chunk, num_chunks=chunks,
                   eval_every_chunks=max(1, round(cfg.eval_every / chunk_steps)),
-                  # 0 = never (cfg.checkpoint_every == 0: no checkpoints, not even the final one).
-                  checkpoint_every_chunks=(max(1, round(cfg.checkpoint_every / chunk_steps))
-                                           if cfg.checkpoint_every else 0))
+                  checkpoint_every_chunks=checkpoint_chunks(cfg.checkpoint_every, chunk_steps))
 
 
 # ----------------------------------------------------------------------------- validation
