@@ -154,15 +154,35 @@ def main() -> None:
   os.makedirs(a.out, exist_ok=True)
   path = os.path.join(a.out, f"bench_throughput_{a.env}_{result['platform']}.json")
 
+  def derive():  # ratios from what has been measured so far
+    brax = result.get("brax_sac", {})
+    reported = [x for x in brax.get("training_sps_reported", []) if x]
+    # Brax's own training/sps of its last epoch (excludes eval); else steps/s between evals.
+    b = reported[-1] if reported else brax.get("env_steps_per_sec_between_evals")
+    result["brax_sac_env_steps_per_sec_used"] = b
+    swil = result.get("ours_swil_seeds", [])
+    if b and "ours_sac" in result:
+      result["ratio_ours_sac_over_brax_sac"] = result["ours_sac"]["env_steps_per_sec_per_seed"] / b
+    if b and swil and swil[0]["seeds"] == 1:
+      result["ratio_ours_swil_over_brax_sac"] = swil[0]["env_steps_per_sec_per_seed"] / b
+    if swil and swil[0]["seeds"] == 1:
+      one = swil[0]["median_chunk_seconds"]
+      result["wall_time_ratio_vs_1_seed"] = {
+          str(r["seeds"]): r["median_chunk_seconds"] / one for r in swil}
+
   def save():  # after every part, so a run cut short keeps what it measured
+    derive()
     with open(path, "w") as f:
       json.dump(result, f, indent=2)
   result["ours_sac"] = time_ours(dataclasses.replace(base, algo="sac"), env, 1, a.repeats)
   print("ours sac", result["ours_sac"]["env_steps_per_sec_per_seed"], flush=True)
   save()
   if not a.skip_brax:
-    result["brax_sac"] = time_brax(a.env, a.backend, a.num_envs, a.batch, a.updates, a.steps,
-                                   base.sac.discount)
+    try:
+      result["brax_sac"] = time_brax(a.env, a.backend, a.num_envs, a.batch, a.updates, a.steps,
+                                     base.sac.discount)
+    except Exception as e:  # keep going: the SWIL seed scaling does not need Brax
+      result["brax_sac"] = {"error": f"{type(e).__name__}: {e}"}
     print("brax", result["brax_sac"], flush=True)
     save()
   swil_cfg = dataclasses.replace(base, algo="swil", demos=demo_dir)
@@ -172,18 +192,6 @@ def main() -> None:
     result["ours_swil_seeds"].append(r)
     print("ours swil seeds", s, r["median_chunk_seconds"], flush=True)
     save()
-  brax = result.get("brax_sac", {})
-  reported = [x for x in brax.get("training_sps_reported", []) if x]
-  # Brax's own training/sps of its last epoch (excludes eval); else steps/s between evals.
-  b = reported[-1] if reported else brax.get("env_steps_per_sec_between_evals")
-  result["brax_sac_env_steps_per_sec_used"] = b
-  if b:
-    result["ratio_ours_sac_over_brax_sac"] = result["ours_sac"]["env_steps_per_sec_per_seed"] / b
-    result["ratio_ours_swil_over_brax_sac"] = (
-        result["ours_swil_seeds"][0]["env_steps_per_sec_per_seed"] / b)
-  one = result["ours_swil_seeds"][0]["median_chunk_seconds"]
-  result["wall_time_ratio_vs_1_seed"] = {
-      str(r["seeds"]): r["median_chunk_seconds"] / one for r in result["ours_swil_seeds"]}
   save()
   print("wrote", path, json.dumps({k: v for k, v in result.items() if k.startswith(("ratio", "wall"))}))
 

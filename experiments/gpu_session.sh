@@ -14,7 +14,8 @@ case "$what" in
     timeout "${BENCH_S:-330}" python3 experiments/bench_throughput.py --env humanoid \
       --chunk 12800 --repeats 2 --seeds "${SEEDS:-1,5,10}" --steps 60000 --out "$OUT" \
       2>&1 | tee "$OUT/bench.log"
-    timeout "${REWARD_S:-60}" python3 experiments/bench_reward.py --out "$OUT" 2>&1 | tail -3 ;;
+    timeout "${REWARD_S:-60}" python3 experiments/bench_reward.py --out "$OUT" \
+      --budget "${REWARD_BUDGET:-0.3}" > "$OUT/bench_reward.log" 2>&1; tail -3 "$OUT/bench_reward.log" ;;
   table)  # table ENV[,ENV...]: one process per env, all in parallel on the one GPU
     export XLA_PYTHON_CLIENT_PREALLOCATE=false
     mkdir -p /tmp/res/table1/logs
