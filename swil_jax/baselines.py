@@ -152,20 +152,7 @@ def airl_logits(g: jax.Array, h: jax.Array, h_next: jax.Array, termination: jax.
   return g + discount * (1.0 - termination) * h_next - h - log_pi
 
 
-def dac_reward(r: jax.Array, r_absorbing: jax.Array, termination: jax.Array,
-               discount: float) -> jax.Array:
-  """r + term * gamma / (1 - gamma) * r_abs: the absorbing tail folded into the reward.
 
-  Args:
-    r: [B] reward of the transitions themselves.
-    r_absorbing: scalar reward of the absorbing self-loop.
-    termination: [B] 1.0 where s' is terminal (absorbing).
-    discount: gamma < 1.
-
-  Returns:
-    [B] rewards for a critic that stops bootstrapping at termination.
-  """
-  return r + termination * (discount / (1.0 - discount)) * r_absorbing
 
 
 def _clip(r: jax.Array, clip: float) -> jax.Array:
@@ -230,19 +217,6 @@ def _features(t: Transition, space: str) -> jax.Array:
   return spaces.transition_features(t, space)
 
 
-def dac_features(t: Transition, space: str) -> jax.Array:
-  """[features(t, space), 0]: real transitions, absorbing indicator 0. -> [B, F + 1]."""
-  x = _features(t, space)
-  return jnp.concatenate([x, jnp.zeros(x.shape[:-1] + (1,), x.dtype)], axis=-1)
-
-
-def absorbing_features(obs_size: int, action_size: int, space: str) -> jax.Array:
-  """The absorbing self-loop (s_abs, 0, s_abs): [features(0, 0, 0, term=1), 1]. -> [F + 1]."""
-  zero_obs, zero_act = jnp.zeros((obs_size,)), jnp.zeros((action_size,))
-  x = spaces.features(zero_obs, zero_act, zero_obs, jnp.ones(()), space)
-  return jnp.concatenate([x, jnp.ones((1,))])
-
-
 def make_adversarial(cfg: Any, obs_size: int, action_size: int, *, name: str,
                      spectral_norm: bool, gradient_penalty: float, entropy_coef: float,
                      absorbing: bool, reward_kind: str) -> imitation.ImitationReward:
@@ -274,8 +248,9 @@ def make_adversarial(cfg: Any, obs_size: int, action_size: int, *, name: str,
   nets = discriminator.make_nets(dcfg, num_outputs=1)
   module, optimizer = nets.module, nets.optimizer
   fsize = spaces.feature_size(obs_size, action_size, space) + int(absorbing)
-  featurize = (lambda t: dac_features(t, space)) if absorbing else (lambda t: _features(t, space))
-  x_abs = absorbing_features(obs_size, action_size, space) if absorbing else None
+  featurize = ((lambda t: spaces.with_absorbing_indicator(_features(t, space))) if absorbing
+               else (lambda t: _features(t, space)))
+  x_abs = spaces.absorbing_features(obs_size, action_size, space) if absorbing else None
   to_reward = gail_reward if reward_kind == "softplus" else (lambda l: l)
 
   def init(key: jax.Array, expert: Transition) -> discriminator.DiscState:
@@ -320,7 +295,7 @@ def make_adversarial(cfg: Any, obs_size: int, action_size: int, *, name: str,
       return _clip(to_reward(module.apply(state.variables, x)[:, 0]), clip)
     out = module.apply(state.variables, jnp.concatenate([x, x_abs[None]], axis=0))[:, 0]
     r = _clip(to_reward(out), clip)
-    return dac_reward(r[:-1], r[-1], batch.termination, discount)
+    return spaces.absorbing_tail(r[:-1], r[-1], batch.termination, discount)
 
   return imitation.ImitationReward(
       name=name, init=init, update=update, observe=imitation.no_observe, reward=reward,

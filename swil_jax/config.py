@@ -11,6 +11,8 @@ ENV_NAMES = ("ant", "halfcheetah", "hopper", "humanoid", "walker2d",
 BACKENDS = ("mjx", "positional", "generalized", "spring")
 SPACES = ("s", "sa", "ss", "sas", "sas_absorbing")
 DISC_LOSSES = ("max_sw", "bce")
+REWARD_RULES = ("nearest", "right")       # swil_jax/reward.py: RULES
+ATOM_WEIGHTS = ("unit", "1/n")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -31,7 +33,8 @@ class SACConfig:
   """
   policy_lr: float = 3e-4
   q_lr: float = 1e-3
-  alpha_lr: float = 3e-4
+  # Adam learning rate of log alpha; None ties it to q_lr (the authors' SAC).
+  alpha_lr: Optional[float] = 3e-4
   discount: float = 0.99
   tau: float = 0.005
   batch_size: int = 256
@@ -44,6 +47,10 @@ class SACConfig:
   reward_scale: float = 1.0
   normalize_observations: bool = False
   q_layer_norm: bool = False
+  # Actor and temperature step on every policy_delay-th SAC update only (the critic
+  # and the target nets on every one); the authors' SAC uses 2 (CleanRL lineage, which
+  # then takes 2 actor steps at once; here it is one step, TD3-style).
+  policy_delay: int = 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,7 +60,17 @@ class DiscConfig:
   activation: str = "tanh"
   num_slices: int = 10          # K, the generalized slices
   learning_rate: float = 3e-4
-  loss: str = "max_sw"          # "max_sw" (authors' code) or "bce" (paper text)
+  # "max_sw" (maximise the sliced distance, a non-default branch of the authors' code)
+  # or "bce" (the paper's text and the authors' default "surr_loss": every slice output
+  # is a logit of an expert-vs-policy classifier).
+  loss: str = "max_sw"
+  # bce: the label of expert samples (policy samples get 1 - expert_label). The
+  # authors' code labels expert 0, policy 1, which (with `bounded`) puts the policy
+  # atoms above the expert's; with reward.rule "right" that orientation decides the
+  # sign of the reward's bias (swil_jax/reward.py: nearest_atom).
+  expert_label: int = 1
+  # A tanh after the linear head psi: projections bounded in [-1, 1] (authors' code).
+  bounded: bool = False
   update_every: int = 100       # env steps between projection-net updates
   batch_size: int = 256         # replay and expert samples per update
   spectral_norm: bool = False
@@ -68,6 +85,22 @@ class RewardConfig:
   num_cached: int = 1           # Q, projection snapshots averaged in the reward
   replace_atoms: bool = False   # paper 3.4 "replacing atoms"
   scale: float = 1.0
+  # Which policy atom a sample replaces: "nearest" (paper) or "right", the first atom
+  # >= the sample (the authors' default "diff"; reward.py: nearest_atom).
+  rule: str = "nearest"
+  # Weight of one atom in the reward: "unit" (per-slice term (x-e)^2 - (a-e)^2) or
+  # "1/n" (divided by n: the exact change of SW2^2; the authors' default).
+  atom_weight: str = "unit"
+  # True: SAC batches are relabelled with the current atoms at sample time. False: the
+  # reward is computed once, when a transition is collected (with the atoms of that
+  # moment), and stored in the replay buffer (the authors' code).
+  relabel: bool = True
+  # DAC's absorbing states (swil_jax/spaces.py): a terminal transition leads to an
+  # absorbing self-loop with its own SWIL reward r_abs, whose discounted tail
+  # gamma / (1 - gamma) * r_abs is added to the terminal step's reward; policy and
+  # expert measures hold one absorbing sample per termination. False: the TD target
+  # stops at termination (reward 0 afterwards).
+  absorbing: bool = False
   # Added to every SWIL reward (after `scale`), per env step: offset > 0 is a survival
   # bonus. The SWIL reward averages ~0 while SAC's entropy term alpha * H turns negative
   # at the default target entropy (-|A|), so with fall terminations ending an episode

@@ -7,8 +7,12 @@ family (K = 1 logit).
 Losses (both minimised):
   * "max_sw": the authors' code maximises the sliced distance directly,
     loss = -sqrt(sum_{k, i} (sort(g(x_pi))_k,i - sort(g(x_e))_k,i)^2).
-  * "bce": the paper's text (Algorithm 1): every slice output is a logit of a binary
-    classifier expert-vs-policy, loss = mean over slices of BCE.
+  * "bce": the paper's text (Algorithm 1) and the authors' default ("surr_loss"):
+    every slice output is a logit of a binary classifier expert-vs-policy, loss = mean
+    over samples and slices of BCE. `DiscConfig.expert_label` orients it (authors':
+    expert 0, policy 1).
+With `DiscConfig.bounded` a tanh follows psi, so projections (and BCE logits) lie in
+[-1, 1], as in the authors' code.
 Either can add a gradient penalty (|grad_x g_k| - 1)^2 on random interpolates.
 
 Spectral normalisation keeps one power-iteration vector per layer in the
@@ -35,6 +39,7 @@ class ProjectionNet(nn.Module):
   num_outputs: int
   activation: str = "tanh"
   spectral_norm: bool = False
+  bounded: bool = False         # tanh after psi: outputs in [-1, 1]
 
   @nn.compact
   def __call__(self, x: jax.Array, *, update_stats: bool = False) -> jax.Array:
@@ -50,7 +55,8 @@ class ProjectionNet(nn.Module):
     h = x
     for i, width in enumerate(self.hidden):
       h = act(dense(width, f"phi_{i}")(h))
-    return dense(self.num_outputs, "psi")(h)
+    out = dense(self.num_outputs, "psi")(h)
+    return jnp.tanh(out) if self.bounded else out
 
 
 @flax.struct.dataclass
@@ -71,7 +77,8 @@ def make_nets(cfg: DiscConfig, *, num_outputs: int | None = None) -> DiscNets:
   module = ProjectionNet(hidden=tuple(cfg.hidden),
                          num_outputs=num_outputs or cfg.num_slices,
                          activation=cfg.activation,
-                         spectral_norm=cfg.spectral_norm)
+                         spectral_norm=cfg.spectral_norm,
+                         bounded=cfg.bounded)
   return DiscNets(module=module, optimizer=optax.adam(cfg.learning_rate))
 
 
@@ -110,10 +117,20 @@ def max_sw_loss(proj_policy: jax.Array, proj_expert: jax.Array) -> jax.Array:
   return -jnp.sqrt(jnp.sum(diff ** 2) + 1e-12)
 
 
-def bce_loss(logits_policy: jax.Array, logits_expert: jax.Array) -> jax.Array:
-  """Binary cross-entropy with expert = 1, policy = 0, averaged over samples and slices."""
-  return 0.5 * (jnp.mean(optax.sigmoid_binary_cross_entropy(logits_expert, 1.0))
-                + jnp.mean(optax.sigmoid_binary_cross_entropy(logits_policy, 0.0)))
+def bce_loss(logits_policy: jax.Array, logits_expert: jax.Array, *,
+             expert_label: float = 1.0) -> jax.Array:
+  """Binary cross-entropy, expert labelled `expert_label`, policy 1 - expert_label.
+
+  Averaged over samples and slices (for equal batch sizes, the mean over the
+  concatenated batch, as the authors' `binary_cross_entropy_with_logits`).
+
+  Args:
+    logits_policy: [N, K]; logits_expert: [M, K].
+    expert_label: 1.0 (default) or 0.0 (the authors' orientation).
+  """
+  return 0.5 * (jnp.mean(optax.sigmoid_binary_cross_entropy(logits_expert, expert_label))
+                + jnp.mean(optax.sigmoid_binary_cross_entropy(logits_policy,
+                                                              1.0 - expert_label)))
 
 
 def gradient_penalty(g: Callable[[jax.Array], jax.Array], x_policy: jax.Array,
@@ -155,7 +172,8 @@ def update(nets: DiscNets, state: DiscState, x_policy: jax.Array, x_expert: jax.
     both = jnp.concatenate([x_policy, x_expert], axis=0)
     out, new_rest = _apply_train(nets, params, rest, both)
     p, e = out[: x_policy.shape[0]], out[x_policy.shape[0]:]
-    base = max_sw_loss(p, e) if cfg.loss == "max_sw" else bce_loss(p, e)
+    base = (max_sw_loss(p, e) if cfg.loss == "max_sw"
+            else bce_loss(p, e, expert_label=float(cfg.expert_label)))
     gp = jnp.zeros(())
     if cfg.gradient_penalty > 0.0:
       single = lambda x: nets.module.apply({"params": params, **new_rest}, x[None])[0]

@@ -33,6 +33,10 @@ import numpy as np
 Projection = Union[jax.Array, Callable[[jax.Array], jax.Array]]
 
 _SEARCH_METHODS = ("scan", "scan_unrolled", "sort", "compare_all")
+# Which policy atom a sample replaces (`nearest_atom`): the nearer of its two
+# neighbours (the paper, the authors' "diff2"), or always the right neighbour,
+# the first atom >= x (the authors' default "diff").
+RULES = ("nearest", "right")
 
 
 # ----------------------------------------------------------------------------
@@ -342,26 +346,37 @@ def _resolve_method(method: Optional[str]) -> str:
   return method
 
 
+def _check_rule(rule: str) -> None:
+  if rule not in RULES:
+    raise ValueError(f"rule must be one of {RULES}, got {rule!r}.")
+
+
 def nearest_atom(atoms: jax.Array, x: jax.Array, *,
-                 method: Optional[str] = None) -> tuple[jax.Array, jax.Array]:
-  """Index and value of the atom nearest to each query, per slice.
+                 method: Optional[str] = None,
+                 rule: str = "nearest") -> tuple[jax.Array, jax.Array]:
+  """Index and value of the atom a query replaces, per slice.
 
   With i = searchsorted(atoms, x, side="left") (first atom >= x), the candidates
   are the left neighbour i-1 (the last atom < x) and the right neighbour i
-  (the first atom >= x), clamped to [0, n-1]. The nearer one wins; an exact tie
-  |x - a_{i-1}| == |a_i - x| goes to the right neighbour i (as the authors'
-  code does). Choosing among these two is what makes replacement order
-  preserving (see `atom_replacement_reward`), also with duplicate atoms.
+  (the first atom >= x), clamped to [0, n-1]. rule="nearest": the nearer one
+  wins; an exact tie |x - a_{i-1}| == |a_i - x| goes to the right neighbour i
+  (as the authors' code does). rule="right" (the authors' default "diff"):
+  always the right neighbour min(i, n-1), whatever the distances; for a sample
+  that lies above all atoms that is the largest atom. Either choice among these
+  two is what makes replacement order preserving (see
+  `atom_replacement_reward`), also with duplicate atoms.
 
   Args:
     atoms: [K, n] atoms, sorted along the last axis.
     x: [K, B] queries, row k searched in slice k.
     method: `jnp.searchsorted` method; None picks "scan" on CPU and
       "scan_unrolled" on accelerators.
+    rule: "nearest" or "right" (`RULES`).
 
   Returns:
     (index, value): [K, B] int32 rank of the chosen atom and its value.
   """
+  _check_rule(rule)
   method = _resolve_method(method)
   n = atoms.shape[-1]
   search = functools.partial(jnp.searchsorted, side="left", method=method)
@@ -371,6 +386,8 @@ def nearest_atom(atoms: jax.Array, x: jax.Array, *,
   a_left = jnp.take_along_axis(atoms, left, axis=-1)
   a_right = jnp.take_along_axis(atoms, right, axis=-1)
   use_left = (x - a_left) < (a_right - x)
+  if rule == "right":
+    use_left = jnp.zeros_like(use_left)
   return (jnp.where(use_left, left, right).astype(jnp.int32),
           jnp.where(use_left, a_left, a_right))
 
@@ -393,10 +410,10 @@ def _check_atoms(policy_atoms: jax.Array, expert_atoms: jax.Array,
 
 
 def _replacement_terms(policy_atoms: jax.Array, matched: jax.Array,
-                       x: jax.Array,
-                       method: Optional[str]) -> tuple[jax.Array, jax.Array]:
+                       x: jax.Array, method: Optional[str],
+                       rule: str = "nearest") -> tuple[jax.Array, jax.Array]:
   """Rank of the replaced atom and n * (change of W2^2), per slice: [K, B]."""
-  rank, a_near = nearest_atom(policy_atoms, x, method=method)
+  rank, a_near = nearest_atom(policy_atoms, x, method=method, rule=rule)
   e_near = jnp.take_along_axis(matched, rank, axis=-1)
   # (x - e)^2 - (a - e)^2, factored to avoid cancellation when x ~ a.
   return rank, (x - a_near) * (x + a_near - 2.0 * e_near)
@@ -413,7 +430,8 @@ def _finish_reward(change: jax.Array, n: int, normalize: bool,
 def atom_replacement_reward(policy_atoms: jax.Array, expert_atoms: jax.Array,
                             samples: jax.Array, *, normalize: bool = False,
                             scale: float = 1.0,
-                            method: Optional[str] = None) -> jax.Array:
+                            method: Optional[str] = None,
+                            rule: str = "nearest") -> jax.Array:
   """Atom-replacement reward of SWIL (paper eq. 5), exact, O(B K log n).
 
   For each sample b and slice k, the sample x = samples[b, k] replaces the
@@ -454,6 +472,10 @@ def atom_replacement_reward(policy_atoms: jax.Array, expert_atoms: jax.Array,
     normalize: divide by n (exact change of squared SW2) or not (authors').
     scale: multiplies the reward.
     method: `jnp.searchsorted` method (see `nearest_atom`).
+    rule: which atom a sample replaces, "nearest" or "right" (`nearest_atom`).
+      With "right" the replaced atom a_k >= x, so where the policy atoms lie
+      above the expert's (x, a_k > e_bar_k) every sample gets a reward >= 0:
+      a built-in bonus for being sampled at all (REFERENCES.md, authors' code).
 
   Returns:
     [B] rewards; positive where the replacement lowers the distance.
@@ -464,7 +486,7 @@ def atom_replacement_reward(policy_atoms: jax.Array, expert_atoms: jax.Array,
   _check_atoms(policy_atoms, expert_atoms, samples)
   n = policy_atoms.shape[1]
   matched = match_expert_atoms(expert_atoms, n)
-  _, change = _replacement_terms(policy_atoms, matched, samples.T, method)
+  _, change = _replacement_terms(policy_atoms, matched, samples.T, method, rule)
   return _finish_reward(change, n, normalize, scale)
 
 
@@ -484,7 +506,8 @@ def replace_atoms(policy_atoms: jax.Array, expert_atoms: jax.Array,
                   samples: jax.Array, *, per_slice: bool = True,
                   sequential: bool = True, normalize: bool = False,
                   scale: float = 1.0,
-                  method: Optional[str] = None
+                  method: Optional[str] = None,
+                  rule: str = "nearest"
                   ) -> tuple[jax.Array, Replacement]:
   """Replacing atoms (paper 3.4): samples replace their nearest atoms.
 
@@ -520,6 +543,8 @@ def replace_atoms(policy_atoms: jax.Array, expert_atoms: jax.Array,
     normalize: reward normalisation, as in `atom_replacement_reward`.
     scale: multiplies the reward (the replacement decision ignores it).
     method: `jnp.searchsorted` method (see `nearest_atom`).
+    rule: which atom a sample targets, "nearest" or "right" (`nearest_atom`;
+      both targets are monotone in x, so both keep the atoms sorted).
 
   Returns:
     (new_policy_atoms, replacement): [K, n] atoms (sorted per slice) and a
@@ -541,7 +566,7 @@ def replace_atoms(policy_atoms: jax.Array, expert_atoms: jax.Array,
   if sequential:
     def step(atoms: jax.Array, x: jax.Array
              ) -> tuple[jax.Array, tuple[jax.Array, jax.Array]]:
-      rank, change = _replacement_terms(atoms, matched, x[:, None], method)
+      rank, change = _replacement_terms(atoms, matched, x[:, None], method, rule)
       rank, change = rank[:, 0], change[:, 0]
       do = decide(change[:, None])[:, 0]
       # Non-replacing slices write to index n, which mode="drop" discards.
@@ -553,7 +578,7 @@ def replace_atoms(policy_atoms: jax.Array, expert_atoms: jax.Array,
     return new_atoms, Replacement(reward=reward, replaced=replaced)
 
   x = samples.T  # [K, B]
-  rank, change = _replacement_terms(policy_atoms, matched, x, method)
+  rank, change = _replacement_terms(policy_atoms, matched, x, method, rule)
   qualifies = decide(change)
   rows = jnp.broadcast_to(slices[:, None], rank.shape)
   key = jnp.where(qualifies, change, jnp.inf)
@@ -683,7 +708,8 @@ def _check_cached(policy_q: jax.Array, expert_q: jax.Array,
 def cached_reward(policy_atoms_q: jax.Array, expert_atoms_q: jax.Array,
                   samples_q: jax.Array, *, valid: Optional[jax.Array] = None,
                   normalize: bool = False, scale: float = 1.0,
-                  method: Optional[str] = None) -> jax.Array:
+                  method: Optional[str] = None,
+                  rule: str = "nearest") -> jax.Array:
   """Atom-replacement reward averaged over Q cached projection snapshots.
 
   Args:
@@ -695,6 +721,7 @@ def cached_reward(policy_atoms_q: jax.Array, expert_atoms_q: jax.Array,
     normalize: as in `atom_replacement_reward`.
     scale: as in `atom_replacement_reward`.
     method: `jnp.searchsorted` method (see `nearest_atom`).
+    rule: "nearest" or "right" (`nearest_atom`).
 
   Returns:
     [B] rewards.
@@ -704,14 +731,15 @@ def cached_reward(policy_atoms_q: jax.Array, expert_atoms_q: jax.Array,
   samples_q = jnp.asarray(samples_q)
   _check_cached(policy_atoms_q, expert_atoms_q, samples_q, valid)
   reward_fn = functools.partial(atom_replacement_reward, normalize=normalize,
-                                scale=scale, method=method)
+                                scale=scale, method=method, rule=rule)
   rewards = jax.vmap(reward_fn)(policy_atoms_q, expert_atoms_q, samples_q)
   return _masked_mean(rewards, valid)
 
 
 def cache_reward(cache: AtomCache, samples_q: jax.Array, *,
                  normalize: bool = False, scale: float = 1.0,
-                 method: Optional[str] = None) -> jax.Array:
+                 method: Optional[str] = None,
+                 rule: str = "nearest") -> jax.Array:
   """`cached_reward` over the valid slots of an `AtomCache`.
 
   Args:
@@ -721,18 +749,19 @@ def cache_reward(cache: AtomCache, samples_q: jax.Array, *,
     normalize: as in `atom_replacement_reward`.
     scale: as in `atom_replacement_reward`.
     method: `jnp.searchsorted` method (see `nearest_atom`).
+    rule: "nearest" or "right" (`nearest_atom`).
 
   Returns:
     [B] rewards averaged over valid slots (0 before the first push).
   """
   return cached_reward(cache.policy, cache.expert, samples_q, valid=cache.valid,
-                       normalize=normalize, scale=scale, method=method)
+                       normalize=normalize, scale=scale, method=method, rule=rule)
 
 
 def cache_replace_atoms(cache: AtomCache, samples_q: jax.Array, *,
                         per_slice: bool = True, sequential: bool = True,
                         normalize: bool = False, scale: float = 1.0,
-                        method: Optional[str] = None
+                        method: Optional[str] = None, rule: str = "nearest"
                         ) -> tuple[AtomCache, Replacement]:
   """`replace_atoms` in every valid slot; invalid slots are left untouched.
 
@@ -744,6 +773,7 @@ def cache_replace_atoms(cache: AtomCache, samples_q: jax.Array, *,
     normalize: as in `atom_replacement_reward`.
     scale: as in `atom_replacement_reward`.
     method: `jnp.searchsorted` method (see `nearest_atom`).
+    rule: "nearest" or "right" (`nearest_atom`).
 
   Returns:
     (cache, replacement): the updated cache, and a `Replacement` whose reward
@@ -754,7 +784,7 @@ def cache_replace_atoms(cache: AtomCache, samples_q: jax.Array, *,
   _check_cached(cache.policy, cache.expert, samples_q, cache.valid)
   replace_fn = functools.partial(replace_atoms, per_slice=per_slice,
                                  sequential=sequential, normalize=normalize,
-                                 scale=scale, method=method)
+                                 scale=scale, method=method, rule=rule)
   new_policy, rep = jax.vmap(replace_fn)(cache.policy, cache.expert, samples_q)
   valid = cache.valid
   new_policy = jnp.where(valid[:, None, None], new_policy, cache.policy)

@@ -153,8 +153,8 @@ class SACState:
 
 def _optimizers(cfg: SACConfig
                 ) -> tuple[optax.GradientTransformation, ...]:
-  return (optax.adam(cfg.policy_lr), optax.adam(cfg.q_lr),
-          optax.adam(cfg.alpha_lr))
+  alpha_lr = cfg.q_lr if cfg.alpha_lr is None else cfg.alpha_lr
+  return (optax.adam(cfg.policy_lr), optax.adam(cfg.q_lr), optax.adam(alpha_lr))
 
 
 def init(nets: SACNetworks, key: jax.Array, cfg: SACConfig) -> SACState:
@@ -410,6 +410,14 @@ def update(nets: SACNetworks, state: SACState, batch: Transition,
   alpha_updates, alpha_opt_state = alpha_opt.update(
       alpha_grad, state.alpha_opt_state, state.log_alpha)
   log_alpha = optax.apply_updates(state.log_alpha, alpha_updates)
+
+  if cfg.policy_delay > 1:   # actor and temperature step on every policy_delay-th update
+    step_actor = state.steps % cfg.policy_delay == 0
+    keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(step_actor, a, b), new, old)
+    policy_params, policy_opt_state = keep((policy_params, policy_opt_state),
+                                           (state.policy_params, state.policy_opt_state))
+    log_alpha, alpha_opt_state = keep((log_alpha, alpha_opt_state),
+                                      (state.log_alpha, state.alpha_opt_state))
 
   target_q_params = optax.incremental_update(q_params, state.target_q_params,
                                              cfg.tau)

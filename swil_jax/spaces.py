@@ -124,3 +124,73 @@ def transition_features(t: types.Transition, space: str) -> jax.Array:
   """
   return features(t.observation, t.action, t.next_observation, t.termination,
                   space)
+
+
+# ----------------------------------------------------------------------------- absorbing states
+# DAC's treatment of terminations (Kostrikov et al. 2018), shared by the DAC baseline and
+# SWIL (`RewardConfig.absorbing`). A terminal transition (s, a, s_T) leads to the
+# absorbing state s_abs, which loops on itself forever with action 0. Every feature
+# vector gets one extra indicator coordinate: 0 for real transitions, 1 for the
+# absorbing self-loop (whose other coordinates are those of (0, 0, 0, term=1)). The
+# measures compared hold one absorbing self-loop per termination, and the critic, which
+# stops bootstrapping at termination, gets the absorbing tail folded into the terminal
+# step's reward (`absorbing_tail`). This is unlike space "sas_absorbing", which only
+# appends the termination flag as a feature: there the TD target still cuts at 0.
+
+
+def with_absorbing_indicator(x: jax.Array) -> jax.Array:
+  """[..., F] features of real transitions -> [..., F + 1] with indicator 0."""
+  return jnp.concatenate([x, jnp.zeros(x.shape[:-1] + (1,), x.dtype)], axis=-1)
+
+
+def absorbing_features(obs_size: int, action_size: int, space: str) -> jax.Array:
+  """The absorbing self-loop (s_abs, 0, s_abs): [features(0, 0, 0, term=1), 1]. -> [F + 1]."""
+  zero_obs, zero_act = jnp.zeros((obs_size,)), jnp.zeros((action_size,))
+  x = features(zero_obs, zero_act, zero_obs, jnp.ones(()), space)
+  return jnp.concatenate([x, jnp.ones((1,))])
+
+
+def absorbing_tail(r: jax.Array, r_absorbing: jax.Array, termination: jax.Array,
+                   discount: float) -> jax.Array:
+  """r + term * gamma / (1 - gamma) * r_abs: the absorbing tail folded into the reward.
+
+  The absorbing state's value is sum_k gamma^k r_abs = r_abs / (1 - gamma) (its action
+  is fixed, so no entropy term), reached one step after the terminal transition.
+
+  Args:
+    r: [B] reward of the transitions themselves.
+    r_absorbing: scalar (or [B]) reward of the absorbing self-loop.
+    termination: [B] 1.0 where s' is terminal (absorbing).
+    discount: gamma < 1.
+
+  Returns:
+    [B] rewards for a critic that stops bootstrapping at termination.
+  """
+  return r + termination * (discount / (1.0 - discount)) * r_absorbing
+
+
+def mix_absorbing(x: jax.Array, termination: jax.Array, x_abs: jax.Array,
+                  key: jax.Array) -> jax.Array:
+  """N draws without replacement from the N rows plus one absorbing row per termination.
+
+  The empirical measure of a batch with absorbing states holds its N real samples
+  (indicator 0) and sum(termination) copies of the absorbing self-loop. To keep N
+  points (a fixed atom count), N of those N + T points are drawn uniformly without
+  replacement: random priorities, invalid slots last, top N.
+
+  Args:
+    x: [N, F + 1] real features (with indicator, `with_absorbing_indicator`).
+    termination: [N] 1.0 where the transition ended in a terminal state.
+    x_abs: [F + 1] the absorbing self-loop (`absorbing_features`).
+    key: PRNG key.
+
+  Returns:
+    [N, F + 1]: a uniform subsample of size N of the augmented multiset; equal to a
+    permutation of x when there is no termination.
+  """
+  n = x.shape[0]
+  pool = jnp.concatenate([x, jnp.broadcast_to(x_abs, x.shape)], axis=0)     # [2N, F+1]
+  valid = jnp.concatenate([jnp.ones((n,), bool), termination > 0])
+  priority = jnp.where(valid, jax.random.uniform(key, (2 * n,)), -1.0)
+  _, idx = jax.lax.top_k(priority, n)
+  return pool[idx]

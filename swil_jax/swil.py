@@ -11,7 +11,19 @@ State flow (Q = RewardConfig.num_cached snapshots, K slices, n atoms):
       the reward is the mean over valid snapshots.
   observe: with `replace_atoms`, freshly collected samples replace their nearest
       policy atom (in every cached snapshot, each with its own net) where that
-      lowers the distance (paper 3.4), sequentially in env order.
+      lowers the distance (paper 3.4), sequentially in env order. With
+      `reward.relabel` False, observe also computes the reward of the fresh
+      transitions once, with the atoms of that moment, and that is what the replay
+      buffer stores (the authors' pipeline); otherwise SAC batches are relabelled.
+
+Options (RewardConfig): `rule` (nearest / right neighbour), `atom_weight` (unit / 1/n),
+`absorbing` (DAC's absorbing states, swil_jax/spaces.py: features get an indicator
+column; g is trained on each side's mixture of its samples and one absorbing self-loop
+per termination; a terminal step's reward gets the tail gamma/(1-gamma) r_abs). The
+atoms stay those of real transitions: a sample equal to a policy atom has reward 0 by
+construction (replacing an atom by itself changes nothing), so with absorbing atoms
+among the policy's, r_abs would be 0 whenever the policy falls at all. Against the
+real-transition atoms, r_abs says how far from the expert g puts the absorbing state.
 """
 from typing import Any
 
@@ -33,17 +45,23 @@ class SWILState:
   scale: jax.Array            # [Q, K] per-slice unit of each snapshot (1 if not standardized)
 
 
-def features(t: Transition, space: str) -> jax.Array:
-  return spaces.features(t.observation, t.action, t.next_observation, t.termination, space)
+def features(t: Transition, space: str, absorbing: bool = False) -> jax.Array:
+  """[B, F] features of `space` (+ the absorbing indicator column when `absorbing`)."""
+  x = spaces.features(t.observation, t.action, t.next_observation, t.termination, space)
+  return spaces.with_absorbing_indicator(x) if absorbing else x
 
 
 def make_swil(cfg: Any, obs_size: int, action_size: int) -> imitation.ImitationReward:
   """SWIL reward for a TrainConfig (uses cfg.disc and cfg.reward)."""
   dcfg, rcfg = cfg.disc, cfg.reward
   nets = discriminator.make_nets(dcfg)
-  fsize = spaces.feature_size(obs_size, action_size, rcfg.space)
+  absorbing = rcfg.absorbing
+  fsize = spaces.feature_size(obs_size, action_size, rcfg.space) + int(absorbing)
+  x_abs = spaces.absorbing_features(obs_size, action_size, rcfg.space) if absorbing else None
   q, n = rcfg.num_cached, rcfg.num_atoms
   batch = max(dcfg.batch_size, n)
+  per_atom = dict(normalize=rcfg.atom_weight == "1/n", rule=rcfg.rule)
+  featurize = lambda t: features(t, rcfg.space, absorbing)
 
   def init(key: jax.Array, expert: Transition) -> SWILState:
     del expert
@@ -57,9 +75,14 @@ def make_swil(cfg: Any, obs_size: int, action_size: int) -> imitation.ImitationR
   def update(state: SWILState, policy: Transition, expert: Transition, key: jax.Array,
              ctx: PolicyContext) -> tuple[SWILState, dict]:
     del ctx
-    xp, xe = features(policy, rcfg.space), features(expert, rcfg.space)
-    disc, metrics = discriminator.update(nets, state.disc, xp[: dcfg.batch_size],
-                                         xe[: dcfg.batch_size], key, dcfg)
+    xp, xe = featurize(policy), featurize(expert)
+    xp_train, xe_train = xp, xe
+    if absorbing:   # g learns on each side's samples + one absorbing loop per termination
+      key, k_p, k_e = jax.random.split(key, 3)
+      xp_train = spaces.mix_absorbing(xp, policy.termination, x_abs, k_p)
+      xe_train = spaces.mix_absorbing(xe, expert.termination, x_abs, k_e)
+    disc, metrics = discriminator.update(nets, state.disc, xp_train[: dcfg.batch_size],
+                                         xe_train[: dcfg.batch_size], key, dcfg)
     v = disc.variables
     pp, pe = discriminator.apply(nets, v, xp[:n]), discriminator.apply(nets, v, xe[:n])
     if rcfg.standardize:
@@ -76,25 +99,41 @@ def make_swil(cfg: Any, obs_size: int, action_size: int) -> imitation.ImitationR
                      loc=state.loc.at[slot].set(loc), scale=state.scale.at[slot].set(unit)
                      ), metrics
 
-  def project_q(state: SWILState, t: Transition) -> jax.Array:
-    """[Q, B, K]: the batch projected by every cached snapshot's net."""
-    x = features(t, rcfg.space)
+  def project_q(state: SWILState, x: jax.Array) -> jax.Array:
+    """[Q, B, K]: features x [B, F] projected by every cached snapshot's net."""
     proj = jax.vmap(lambda v: discriminator.apply(nets, v, x))(state.snapshots)
     return (proj - state.loc[:, None, :]) / state.scale[:, None, :]
 
+  def atom_reward(state: SWILState, x: jax.Array) -> jax.Array:
+    """[B] eq. (5) reward of features x [B, F] against the cached atoms (scaled)."""
+    return sw.cache_reward(state.cache, project_q(state, x), scale=rcfg.scale, **per_atom)
+
+  def finish(state: SWILState, r: jax.Array, t: Transition) -> jax.Array:
+    """Adds the offset and, with absorbing states, the terminal steps' absorbing tail."""
+    r = r + rcfg.offset
+    if absorbing:
+      r_abs = atom_reward(state, x_abs[None])[0]
+      r = spaces.absorbing_tail(r, r_abs, t.termination, cfg.sac.discount)
+    return r
+
   def reward(state: SWILState, batch_t: Transition, ctx: PolicyContext) -> jax.Array:
     del ctx
-    return (sw.cache_reward(state.cache, project_q(state, batch_t), scale=rcfg.scale)
-            + rcfg.offset)
+    return finish(state, atom_reward(state, featurize(batch_t)), batch_t)
 
   def observe(state: SWILState, fresh: Transition, ctx: PolicyContext):
     if not rcfg.replace_atoms:
-      return imitation.no_observe(state, fresh, ctx)
-    cache, _ = sw.cache_replace_atoms(state.cache, project_q(state, fresh))
-    return state.replace(cache=cache), fresh.reward
+      if rcfg.relabel:
+        return imitation.no_observe(state, fresh, ctx)
+      return state, reward(state, fresh, ctx)   # stored once, at collection
+    cache, rep = sw.cache_replace_atoms(state.cache, project_q(state, featurize(fresh)),
+                                        scale=rcfg.scale, **per_atom)
+    # The online reward of each fresh sample is the one it got against the atoms it saw.
+    stored = fresh.reward if rcfg.relabel else finish(state, rep.reward, fresh)
+    return state.replace(cache=cache), stored
 
   return imitation.ImitationReward(name="swil", init=init, update=update, observe=observe,
-                                   reward=reward, relabel=True, update_batch_size=batch)
+                                   reward=reward, relabel=rcfg.relabel,
+                                   update_batch_size=batch)
 
 
 imitation.register("swil", make_swil)

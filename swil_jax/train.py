@@ -189,6 +189,16 @@ def validate(cfg: TrainConfig, *, seeds: int = 1, devices: Optional[Sequence[Any
        f"unknown reward.space {cfg.reward.space!r}; valid: {', '.join(config_lib.SPACES)}")
   need(cfg.disc.loss in config_lib.DISC_LOSSES,
        f"unknown disc.loss {cfg.disc.loss!r}; valid: {', '.join(config_lib.DISC_LOSSES)}")
+  need(cfg.reward.rule in config_lib.REWARD_RULES,
+       f"unknown reward.rule {cfg.reward.rule!r}; valid: {', '.join(config_lib.REWARD_RULES)}")
+  need(cfg.reward.atom_weight in config_lib.ATOM_WEIGHTS,
+       f"unknown reward.atom_weight {cfg.reward.atom_weight!r}; valid: "
+       f"{', '.join(config_lib.ATOM_WEIGHTS)}")
+  need(cfg.disc.expert_label in (0, 1),
+       f"disc.expert_label must be 0 or 1, got {cfg.disc.expert_label!r}")
+  need(not cfg.reward.absorbing or cfg.sac.discount < 1.0,
+       f"reward.absorbing needs sac.discount < 1 (the absorbing tail is r_abs / (1 - gamma)), "
+       f"got {cfg.sac.discount}")
   from swil_jax.discriminator import _ACTIVATIONS
   need(cfg.disc.activation in _ACTIVATIONS,
        f"unknown disc.activation {cfg.disc.activation!r}; valid: {', '.join(_ACTIVATIONS)}")
@@ -202,12 +212,13 @@ def validate(cfg: TrainConfig, *, seeds: int = 1, devices: Optional[Sequence[Any
       "env.action_repeat": cfg.env.action_repeat, "sac.batch_size": cfg.sac.batch_size,
       "disc.num_slices": cfg.disc.num_slices, "disc.update_every": cfg.disc.update_every,
       "disc.batch_size": cfg.disc.batch_size, "reward.num_atoms": cfg.reward.num_atoms,
-      "reward.num_cached": cfg.reward.num_cached,
+      "reward.num_cached": cfg.reward.num_cached, "sac.policy_delay": cfg.sac.policy_delay,
   }
   for name, v in positive.items():
     need(isinstance(v, int) and v >= 1, f"{name} must be a positive integer, got {v!r}")
   for name, v in {"utd_ratio": cfg.utd_ratio, "sac.policy_lr": cfg.sac.policy_lr,
-                  "sac.q_lr": cfg.sac.q_lr, "sac.alpha_lr": cfg.sac.alpha_lr,
+                  "sac.q_lr": cfg.sac.q_lr,
+                  "sac.alpha_lr": cfg.sac.q_lr if cfg.sac.alpha_lr is None else cfg.sac.alpha_lr,
                   "sac.init_alpha": cfg.sac.init_alpha, "disc.learning_rate": cfg.disc.learning_rate,
                   "sac.reward_scale": abs(cfg.sac.reward_scale)}.items():
     need(math.isfinite(v) and v > 0, f"{name} must be a positive number, got {v!r}")

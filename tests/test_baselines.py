@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from swil_jax import baselines, imitation
+from swil_jax import baselines, imitation, spaces
 from swil_jax.config import DiscConfig, EnvConfig, RewardConfig, SACConfig, TrainConfig
 from swil_jax.imitation import PolicyContext
 from swil_jax.types import Transition
@@ -126,7 +126,7 @@ def test_dac_update_optimizes_bce_minus_entropy_plus_gradient_penalty():
   xp = np.concatenate([_np_features(policy), np.zeros((8, 1))], -1)
   xe = np.concatenate([_np_features(expert), np.zeros((8, 1))], -1)
   x_abs = np.array([0, 0, 0, 0, 0, 1.0])      # [s_abs = 0, a = 0, indicator 1]
-  np.testing.assert_allclose(baselines.absorbing_features(O, A, "sa"), x_abs)
+  np.testing.assert_allclose(spaces.absorbing_features(O, A, "sa"), x_abs)
   n_p, n_e = 3.0, 1.0                         # terminations at rows 0, 3, 6 and row 0
   total, bce, ent, gp = _dac_numpy_loss(w, b, xp, xe, x_abs, n_p, n_e, 10.0, 1e-3)
   new, m = imit.update(state, policy, expert, jax.random.key(3), PolicyContext())

@@ -1,0 +1,322 @@
+"""The authors' pipeline choices as options (issue 13): each against hand or NumPy values.
+
+reward.rule (nearest / right neighbour), reward.atom_weight (unit / 1/n), disc.bounded
+(tanh head), disc.expert_label (BCE orientation), sac.alpha_lr None (tied to q_lr),
+sac.policy_delay, reward.relabel False (reward stored at collection) and
+reward.absorbing (DAC's absorbing states for SWIL).
+"""
+import dataclasses
+import functools
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from swil_jax import discriminator, imitation, reward as R, sac, spaces, swil
+from swil_jax.config import DiscConfig, RewardConfig, SACConfig, TrainConfig
+from swil_jax.imitation import PolicyContext
+from swil_jax.types import Transition
+from tests.test_reward import np_w2sq, random_case
+
+REWARD = jax.jit(R.atom_replacement_reward,
+                 static_argnames=("normalize", "scale", "method", "rule"))
+REPLACE = jax.jit(R.replace_atoms, static_argnames=(
+    "per_slice", "sequential", "normalize", "scale", "method", "rule"))
+
+
+@pytest.fixture
+def x64():
+  previous = jax.config.jax_enable_x64
+  jax.config.update("jax_enable_x64", True)
+  try:
+    yield
+  finally:
+    jax.config.update("jax_enable_x64", previous)
+
+
+# ----------------------------------------------------------------------------- reward.rule
+
+def np_replace_right(atoms, x):
+  """Replaces the first atom >= x (the largest atom if none is) and re-sorts."""
+  atoms = np.array(atoms, float)
+  j = min(int(np.searchsorted(atoms, x, side="left")), len(atoms) - 1)
+  out = atoms.copy()
+  out[j] = x
+  return np.sort(out)
+
+
+def np_reward_right(policy, expert, samples, normalize=False):
+  n = policy.shape[1]
+  out = []
+  for x in np.asarray(samples):
+    change = [np_w2sq(np_replace_right(policy[k], x[k]), expert[k])
+              - np_w2sq(policy[k], expert[k]) for k in range(len(x))]
+    out.append(-np.mean(change) * (1.0 if normalize else n))
+  return np.array(out)
+
+
+def test_right_rule_hand_computed(x64):
+  # Policy atoms [0, 1, 2] lie above the expert's [-1, 0, 1].
+  policy, expert = jnp.array([[0.0, 1.0, 2.0]]), jnp.array([[-1.0, 0.0, 1.0]])
+  x = jnp.array([[0.4], [0.6], [5.0]])
+  # right: x=0.4 -> atom 1 (e=0): -(0.16 - 1) = 0.84; x=0.6 -> atom 1: -(0.36 - 1) = 0.64;
+  #        x=5 (above all) -> atom 2 (e=1): -(16 - 1) = -15.
+  np.testing.assert_allclose(REWARD(policy, expert, x, rule="right"), [0.84, 0.64, -15.0],
+                             rtol=1e-12)
+  # nearest: x=0.4 -> atom 0 (e=-1): -(1.96 - 1) = -0.96; x=0.6 -> atom 1 as above.
+  np.testing.assert_allclose(REWARD(policy, expert, x, rule="nearest"), [-0.96, 0.64, -15.0],
+                             rtol=1e-12)
+  # atom_weight 1/n: divided by n = 3.
+  np.testing.assert_allclose(REWARD(policy, expert, x, rule="right", normalize=True),
+                             np.array([0.84, 0.64, -15.0]) / 3, rtol=1e-12)
+
+
+def test_right_rule_bias_sign_follows_orientation(x64):
+  """With the policy atoms above the expert's, every sample inside their range gets a
+  reward >= 0 under "right" (the authors' built-in bonus); mirrored, <= 0."""
+  rng = np.random.default_rng(3)
+  policy = np.sort(rng.uniform(0.0, 1.0, (2, 50)), axis=1)
+  expert = np.sort(rng.uniform(-1.0, -0.2, (2, 50)), axis=1)
+  x = rng.uniform(policy[:, 0].max(), policy[:, -1].min(), (200, 2))
+  above = np.asarray(REWARD(policy, expert, x, rule="right"))
+  assert above.min() >= 0.0 and above.mean() > 0.0
+  below = np.asarray(REWARD(-policy[:, ::-1], -expert[:, ::-1], -x, rule="right"))
+  assert below.mean() < 0.0
+
+
+@pytest.mark.parametrize("n,m", [(1, 1), (5, 5), (8, 8), (6, 9), (9, 4)])
+def test_right_rule_matches_brute_force(x64, n, m):
+  rng = np.random.default_rng(500 + 10 * n + m)
+  for kind, _ in itertools.product(["normal", "ties", "outside"], range(4)):
+    policy, expert, samples = random_case(rng, 3, n, m, 4, kind)
+    want = np_reward_right(policy, expert, samples)
+    tol = 1e-12 * (1 + np.abs(want).max())
+    np.testing.assert_allclose(REWARD(policy, expert, samples, rule="right"), want,
+                               rtol=1e-6, atol=tol, err_msg=f"{kind} n={n} m={m}")
+    np.testing.assert_allclose(REWARD(policy, expert, samples, rule="right", normalize=True),
+                               want / n, rtol=1e-6, atol=tol)
+
+
+def test_right_rule_replacement_matches_numpy_loop(x64):
+  rng = np.random.default_rng(7)
+  policy, expert, samples = random_case(rng, 3, 9, 9, 30, "normal")
+  atoms, rep = REPLACE(policy, expert, samples, rule="right")
+  want = np.array(policy, float)
+  rewards = []
+  for x in samples:
+    new = np.stack([np_replace_right(want[k], x[k]) for k in range(3)])
+    change = np.array([np_w2sq(new[k], expert[k]) - np_w2sq(want[k], expert[k])
+                       for k in range(3)])
+    want = np.where((change < 0)[:, None], new, want)
+    rewards.append(-9 * change.mean())
+  np.testing.assert_allclose(atoms, want, rtol=1e-12)
+  np.testing.assert_allclose(rep.reward, rewards, rtol=1e-6, atol=1e-10)
+  # parallel semantics keeps the atoms sorted too
+  atoms_p, _ = REPLACE(policy, expert, samples, rule="right", sequential=False)
+  np.testing.assert_array_equal(atoms_p, np.sort(atoms_p, axis=1))
+
+
+def test_unknown_rule_raises():
+  with pytest.raises(ValueError, match="rule must be one of"):
+    R.nearest_atom(jnp.zeros((1, 3)), jnp.zeros((1, 1)), rule="left")
+
+
+# ----------------------------------------------------------------------------- disc
+
+def test_bounded_head_is_tanh_of_the_linear_head():
+  x = jax.random.normal(jax.random.key(0), (64, 7)) * 10.0
+  plain = discriminator.make_nets(DiscConfig(num_slices=3))
+  bounded = discriminator.make_nets(DiscConfig(num_slices=3, bounded=True))
+  state = discriminator.init(plain, jax.random.key(1), 7)
+  out = discriminator.apply(bounded, state.variables, x)
+  np.testing.assert_allclose(out, np.tanh(discriminator.apply(plain, state.variables, x)),
+                             rtol=1e-6, atol=1e-6)
+  assert float(jnp.max(jnp.abs(out))) <= 1.0
+
+
+def test_bce_orientation_hand_computed():
+  # sigmoid BCE(logit l, label y) = softplus(l) - y l.
+  sp = lambda v: np.log1p(np.exp(v))
+  lp, le = jnp.array([[2.0]]), jnp.array([[-1.0]])
+  paper = 0.5 * ((sp(-1.0) + 1.0) + sp(2.0))            # expert 1, policy 0
+  authors = 0.5 * (sp(-1.0) + (sp(2.0) - 2.0))          # expert 0, policy 1
+  np.testing.assert_allclose(discriminator.bce_loss(lp, le), paper, rtol=1e-6)
+  np.testing.assert_allclose(discriminator.bce_loss(lp, le, expert_label=0.0), authors,
+                             rtol=1e-6)
+
+
+def test_authors_orientation_puts_policy_atoms_above_expert():
+  """A few BCE steps with expert_label 0 and a bounded head separate the projections:
+  policy near +1, expert near -1 (the configuration the right rule's bonus needs)."""
+  cfg = DiscConfig(num_slices=1, loss="bce", expert_label=0, bounded=True,
+                   learning_rate=1e-2)
+  nets = discriminator.make_nets(cfg)
+  state = discriminator.init(nets, jax.random.key(0), 4)
+  xp = jax.random.normal(jax.random.key(1), (128, 4)) + 2.0
+  xe = jax.random.normal(jax.random.key(2), (128, 4)) - 2.0
+  step = jax.jit(lambda s, k: discriminator.update(nets, s, xp, xe, k, cfg)[0])
+  for i in range(100):
+    state = step(state, jax.random.key(i))
+  p, e = discriminator.apply(nets, state.variables, xp), discriminator.apply(nets, state.variables, xe)
+  assert float(jnp.mean(p)) > 0.5 and float(jnp.mean(e)) < -0.5
+
+
+# ----------------------------------------------------------------------------- SAC
+
+def _batch(key, b=32, o=3, a=2):
+  k = jax.random.split(key, 4)
+  return Transition(observation=jax.random.normal(k[0], (b, o)),
+                    action=jnp.tanh(jax.random.normal(k[1], (b, a))),
+                    reward=jax.random.normal(k[2], (b,)),
+                    next_observation=jax.random.normal(k[3], (b, o)),
+                    termination=jnp.zeros((b,)), truncation=jnp.zeros((b,)))
+
+
+def _sac_steps(cfg, steps):
+  nets = sac.make_networks(3, 2, cfg)
+  state = sac.init(nets, jax.random.key(0), cfg)
+  upd = jax.jit(lambda s, b, k: sac.update(nets, s, b, k, cfg)[0])
+  states = [state]
+  for i in range(steps):
+    states.append(upd(states[-1], _batch(jax.random.key(10 + i)), jax.random.key(100 + i)))
+  return states
+
+
+def test_alpha_lr_none_is_tied_to_q_lr():
+  tied = _sac_steps(SACConfig(alpha_lr=None, q_lr=1e-3), 3)
+  explicit = _sac_steps(SACConfig(alpha_lr=1e-3, q_lr=1e-3), 3)
+  default = _sac_steps(SACConfig(q_lr=1e-3), 1)   # alpha_lr 3e-4
+  assert [float(s.log_alpha) for s in tied] == [float(s.log_alpha) for s in explicit]
+  # Adam's first step moves log alpha by lr (init_alpha 1: log alpha 0).
+  np.testing.assert_allclose(abs(float(tied[1].log_alpha)), 1e-3, rtol=1e-3)
+  np.testing.assert_allclose(abs(float(default[1].log_alpha)), 3e-4, rtol=1e-3)
+
+
+def test_policy_delay_steps_actor_every_kth_update():
+  s = _sac_steps(SACConfig(policy_delay=2), 4)
+  same = lambda a, b: all(bool(jnp.array_equal(x, y)) for x, y in
+                          zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+  # updates 0 and 2 step the actor and alpha; 1 and 3 keep them; the critic always steps.
+  for i in range(4):
+    moved = not same(s[i + 1].policy_params, s[i].policy_params)
+    assert moved == (i % 2 == 0), i
+    assert (float(s[i + 1].log_alpha) != float(s[i].log_alpha)) == (i % 2 == 0)
+    assert not same(s[i + 1].q_params, s[i].q_params)
+  # policy_delay 1 is the plain SAC step
+  one = _sac_steps(SACConfig(), 2)
+  assert not same(one[2].policy_params, one[1].policy_params)
+
+
+# ----------------------------------------------------------------------------- SWIL: stored reward, absorbing
+
+O, A = 3, 2
+
+
+def _transitions(key, b, term_every=0):
+  t = _batch(key, b, O, A)
+  if term_every:
+    t = t._replace(termination=(jnp.arange(b) % term_every == 0).astype(jnp.float32))
+  return t
+
+
+def _swil(**reward_kw):
+  cfg = TrainConfig(disc=DiscConfig(num_slices=4, batch_size=32),
+                    reward=RewardConfig(num_atoms=32, standardize=False, **reward_kw))
+  imit = imitation.make("swil", cfg, O, A)
+  state = imit.init(jax.random.key(0), _transitions(jax.random.key(1), 32))
+  state, _ = imit.update(state, _transitions(jax.random.key(2), 32, 3),
+                         _transitions(jax.random.key(3), 32), jax.random.key(4), PolicyContext())
+  return cfg, imit, state
+
+
+def test_stored_reward_is_the_reward_at_collection():
+  _, imit, state = _swil(relabel=False, rule="right", atom_weight="1/n")
+  assert imit.relabel is False
+  fresh = _transitions(jax.random.key(5), 16)
+  _, stored = imit.observe(state, fresh, PolicyContext())
+  np.testing.assert_allclose(stored, imit.reward(state, fresh, PolicyContext()), rtol=1e-6)
+  assert not np.allclose(stored, fresh.reward)
+  # default: relabelled at sample time, observe passes the env reward through
+  _, imit_r, state_r = _swil()
+  assert imit_r.relabel is True
+  np.testing.assert_array_equal(imit_r.observe(state_r, fresh, PolicyContext())[1], fresh.reward)
+
+
+def test_stored_reward_with_replacement_is_the_online_reward():
+  _, imit, state = _swil(relabel=False, replace_atoms=True, offset=0.5)
+  fresh = _transitions(jax.random.key(6), 8)
+  new_state, stored = imit.observe(state, fresh, PolicyContext())
+  x = swil.features(fresh, "sa")
+  proj = jax.vmap(lambda v: discriminator.apply(
+      discriminator.make_nets(DiscConfig(num_slices=4)), v, x))(state.snapshots)
+  _, rep = R.cache_replace_atoms(state.cache, proj)
+  np.testing.assert_allclose(stored, rep.reward + 0.5, rtol=1e-5)
+  assert not np.array_equal(new_state.cache.policy, state.cache.policy)
+
+
+def test_mix_absorbing_no_termination_is_a_permutation():
+  x = jnp.arange(20.0).reshape(10, 2)
+  out = spaces.mix_absorbing(x, jnp.zeros(10), jnp.array([-1.0, -1.0]), jax.random.key(0))
+  np.testing.assert_array_equal(np.sort(out[:, 0]), np.asarray(x[:, 0]))
+
+
+def test_mix_absorbing_draws_uniformly_from_the_augmented_multiset():
+  n = 8
+  x = jnp.arange(2.0 * n).reshape(n, 2)
+  term = (jnp.arange(n) < 4).astype(jnp.float32)      # 4 terminations -> pool of 12
+  x_abs = jnp.array([-1.0, -1.0])
+  draws = jax.vmap(lambda k: spaces.mix_absorbing(x, term, x_abs, k))(
+      jax.random.split(jax.random.key(1), 4000))
+  is_abs = np.all(np.asarray(draws) == -1.0, axis=-1)
+  n_abs = is_abs.sum(axis=1)
+  assert n_abs.max() <= 4 and n_abs.min() >= 0
+  # hypergeometric: 8 draws from 8 real + 4 absorbing -> mean 8 * 4 / 12
+  np.testing.assert_allclose(n_abs.mean(), 8 * 4 / 12, rtol=0.03)
+  # every real row appears at most once per draw
+  real = np.asarray(draws)[~is_abs][:, 0]
+  assert set(real.tolist()) <= set(np.asarray(x[:, 0]).tolist())
+
+
+def test_absorbing_reward_adds_the_discounted_tail():
+  cfg, imit, state = _swil(absorbing=True)
+  batch = _transitions(jax.random.key(7), 12, term_every=4)
+  got = imit.reward(state, batch, PolicyContext())
+  nets = discriminator.make_nets(cfg.disc)
+  x = jnp.concatenate([spaces.with_absorbing_indicator(swil.features(batch, "sa")),
+                       spaces.absorbing_features(O, A, "sa")[None]])
+  proj = jax.vmap(lambda v: discriminator.apply(nets, v, x))(state.snapshots)
+  r = np.asarray(R.cache_reward(state.cache, proj))
+  want = r[:-1] + np.asarray(batch.termination) * (0.99 / 0.01) * r[-1]
+  np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+  assert np.any(batch.termination) and abs(r[-1]) > 1e-4
+
+
+def test_absorbing_state_is_learned_as_non_expert():
+  """g is trained on the policy batch mixed with absorbing self-loops (terminations in
+  the policy batch, none in the expert's): a few BCE steps push the absorbing loop to
+  the policy side, beyond the policy atoms, so its reward against the real-transition
+  atoms is negative and a terminal step is worth less than the same step not terminal.
+  (Unbounded head: with `bounded` the tanh saturates within tens of steps here and the
+  absorbing loop lands ON the largest policy atoms, where its reward is 0.)"""
+  cfg = TrainConfig(disc=DiscConfig(num_slices=1, batch_size=64, loss="bce", expert_label=0,
+                                    learning_rate=3e-3),
+                    reward=RewardConfig(num_atoms=64, standardize=False, absorbing=True,
+                                        rule="right", atom_weight="1/n"))
+  imit = imitation.make("swil", cfg, O, A)
+  state = imit.init(jax.random.key(0), _transitions(jax.random.key(1), 64))
+  policy = _transitions(jax.random.key(2), 64, term_every=2)
+  expert = _transitions(jax.random.key(3), 64)._replace(
+      observation=_transitions(jax.random.key(3), 64).observation + 1.0)
+  step = jax.jit(lambda s, k: imit.update(s, policy, expert, k, PolicyContext())[0])
+  for i in range(40):
+    state = step(state, jax.random.key(10 + i))
+  nets = discriminator.make_nets(cfg.disc)
+  v = jax.tree.map(lambda x: x[0], state.snapshots)
+  p_abs = float(discriminator.apply(nets, v, spaces.absorbing_features(O, A, "sa")[None])[0, 0])
+  assert p_abs > float(jnp.max(state.cache.policy[0]))   # beyond the policy atoms
+  t = _transitions(jax.random.key(4), 4)
+  r_live = imit.reward(state, t, PolicyContext())
+  r_term = imit.reward(state, t._replace(termination=jnp.ones(4)), PolicyContext())
+  assert np.all(np.asarray(r_term) < np.asarray(r_live))
