@@ -666,6 +666,14 @@ PRESETS: dict[str, dict[str, Any]] = {
     # (UTD 1 x batch 256 = 256 samples per env step) as UTD 0.25 x batch 1024, i.e. 4x
     # fewer sequential SAC updates; eval every 100k steps.
     "fast": {"utd_ratio": 0.25, "sac": {"batch_size": 1024}, "eval_every": 100_000},
+    # The SWIL authors' pipeline (REFERENCES.md, iov9000/leanrl at 0f6d888): BCE surrogate
+    # with expert labelled 0, one bounded (tanh) projection, right-neighbour reward with
+    # 1/n atom weights computed once at collection and stored, no reward standardization,
+    # alpha at the q lr, actor every 2nd SAC update, UTD 1.
+    "authors": {"disc": {"loss": "bce", "expert_label": 0, "bounded": True, "num_slices": 1},
+                "reward": {"rule": "right", "atom_weight": "1/n", "relabel": False,
+                           "standardize": False},
+                "sac": {"alpha_lr": None, "policy_delay": 2}, "utd_ratio": 1.0},
     # CPU-sized: finishes in minutes on 2 cores and shows learning.
     "cpu": {"env": {"backend": "positional"}, "num_envs": 16, "total_steps": 60_000,
             "utd_ratio": 0.25, "learning_starts": 2_000, "buffer_size": 100_000,

@@ -1,0 +1,221 @@
+"""Does SWIL imitate? One CPU-sized benchmark whose controls must fail in the same run.
+
+  python experiments/imitation_check.py                           # authors' config, 3 arms
+  python experiments/imitation_check.py --variants authors,authors-relabel --arms swil
+  python experiments/imitation_check.py --render-only             # tables + PNGs from JSON
+
+Each *variant* is one SWIL configuration (VARIANTS: the authors' pipeline, and that
+pipeline with one factor changed, and our earlier defaults). Each variant runs up to
+three *arms* with the same seeds: "swil" (the reward as configured), "zero" (reward x 0:
+SAC's entropy bonus alone) and "flipped" (reward x -1). An arm is one `train()` call
+with `--seeds` seeds vmapped; arms run one after the other in this process.
+
+Benchmark (fixed budget, this 2-core CPU): hopper on MJX from `data/hopper` (1 demo),
+the `cpu` preset (16 envs, UTD 0.25, batch 256, learning_starts 2000, 4 eval episodes)
+with `--steps` env steps per seed and an eval every `--eval-every` steps. Normalized
+return = eval return / the demo's return (2900.7 for hopper).
+
+Writes, per (variant, arm), a cell JSON + run dir under experiments/results/imitation/
+(skipped when it exists, so an interrupted check resumes); per variant with all three
+arms `experiments/results/imitation_check_<env>_<platform>[_<variant>].json` (the
+authors' variant has no suffix) and a PNG of the arms beside it; and
+experiments/results/imitation_ablation.md, the table of every variant's swil arm.
+Pass criteria (issue 13): swil mean normalized >= 0.70 and both controls <= 0.40.
+"""
+import argparse
+import dataclasses
+import json
+import os
+import time
+from pathlib import Path
+
+import common
+import jax
+import numpy as np
+
+# One factor at a time from the authors' pipeline (train.PRESETS["authors"]).
+VARIANTS = {
+    "authors": {},
+    "authors-relabel": {"reward": {"relabel": True}},
+    "authors-nearest": {"reward": {"rule": "nearest"}},
+    "authors-unit-weight": {"reward": {"atom_weight": "unit"}},
+    "authors-unbounded": {"disc": {"bounded": False}},
+    "authors-expert-label-1": {"disc": {"expert_label": 1}},
+    "authors-max-sw": {"disc": {"loss": "max_sw"}},
+    "authors-alpha-lr-3e-4": {"sac": {"alpha_lr": 3e-4}},
+    "authors-no-policy-delay": {"sac": {"policy_delay": 1}},
+    "authors-absorbing": {"reward": {"absorbing": True}},
+    "authors-standardize": {"reward": {"standardize": True}},
+    "authors-10-slices": {"disc": {"num_slices": 10}},
+    # The defaults before issue 13 (max-SW loss, 10 unbounded slices, nearest rule, unit
+    # weights, standardized, relabelled per batch, alpha lr 3e-4, no policy delay).
+    "old-defaults": None,
+}
+ARMS = {"swil": 1.0, "zero": 0.0, "flipped": -1.0}
+PASS_SWIL, PASS_CONTROL = 0.70, 0.40
+
+
+def variant_config(env: str, variant: str, arm: str, a: argparse.Namespace):
+  over = VARIANTS[variant]
+  base = {"env": {"name": env, "backend": a.backend}, "total_steps": a.steps,
+          "eval_every": a.eval_every, "checkpoint_every": 0, "num_demos": 1, "seed": a.seed}
+  merged = common.train.PRESETS["cpu"]
+  if over is not None:   # the authors' pipeline (+ one change) at the cpu sizes, UTD 0.25
+    merged = common.train._merge(common.train._merge(common.train.PRESETS["authors"], over),
+                                 common.train.PRESETS["cpu"])
+  cfg = common.train.config_from_dict(common.train._merge(merged, base))
+  return dataclasses.replace(cfg, reward=dataclasses.replace(
+      cfg.reward, scale=cfg.reward.scale * ARMS[arm]))
+
+
+def cell_name(env: str, variant: str, arm: str) -> str:
+  return f"{env}_{variant}_{arm}"
+
+
+def summary_path(results_root: Path, env: str, platform: str, variant: str) -> Path:
+  suffix = "" if variant == "authors" else f"_{variant}"
+  return results_root / f"imitation_check_{env}_{platform}{suffix}.json"
+
+
+def arm_summary(rec: dict) -> dict:
+  curve = rec["curve"]
+  norm = np.array([c["normalized_per_seed"] for c in curve])       # [evals, seeds]
+  return {
+      "normalized_per_seed": rec["normalized_per_seed"],
+      "normalized_mean": rec["normalized_mean"],
+      "return_per_seed": rec["return_per_seed"],
+      "best_normalized_per_seed": norm.max(axis=0).tolist(),
+      "last2_normalized_mean": float(norm[-2:].mean()),
+      "curve": {"env_steps": [c["env_steps"] for c in curve],
+                "normalized_per_seed": norm.T.tolist(),
+                "reward_mean": [c["reward_mean"] for c in curve]},
+      "wall_seconds": rec["wall_seconds"], "train_seconds": rec["train_seconds"],
+      "env_steps_per_second": rec["seeds"] * rec["env_steps"] / rec["train_seconds"],
+      "commit": rec["commit"], "cell": rec["name"],
+  }
+
+
+def write_summary(results_root: Path, cells: Path, env: str, variant: str,
+                  a: argparse.Namespace) -> dict | None:
+  recs = {arm: cells / f"{cell_name(env, variant, arm)}.json" for arm in ARMS}
+  if not all(p.exists() for p in recs.values()):
+    return None
+  recs = {arm: json.loads(p.read_text()) for arm, p in recs.items()}
+  first = recs["swil"]
+  arms = {arm: arm_summary(r) for arm, r in recs.items()}
+  s, z, f = (arms[k]["normalized_mean"] for k in ("swil", "zero", "flipped"))
+  out = {
+      "env": env, "variant": variant, "platform": first["platform"], "device": first["device"],
+      "versions": first["versions"], "seeds": first["seeds"], "env_steps": first["env_steps"],
+      "utd_ratio": first["config"]["utd_ratio"], "num_envs": first["config"]["num_envs"],
+      "expert_return": first["expert_return"], "config": first["config"],
+      "commits": sorted({r["commit"] for r in recs.values() if r["commit"]}),
+      "wall_seconds_total": sum(r["wall_seconds"] for r in recs.values()),
+      "arms": arms,
+      "criteria": {"swil_mean_at_least": PASS_SWIL, "controls_at_most": PASS_CONTROL},
+      "passed": bool(s >= PASS_SWIL and z <= PASS_CONTROL and f <= PASS_CONTROL),
+      "command": first["command"],
+  }
+  path = summary_path(results_root, env, first["platform"], variant)
+  tmp = path.with_suffix(".json.tmp")
+  tmp.write_text(json.dumps(out, indent=2))
+  os.replace(tmp, path)
+  plot_arms(out, path.with_suffix(".png"))
+  print(f"[summary] {path}: swil {s:.2f}, zero {z:.2f}, flipped {f:.2f}, passed={out['passed']}")
+  return out
+
+
+def plot_arms(summary: dict, png: Path) -> None:
+  import matplotlib
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+  fig, ax = plt.subplots(figsize=(6.4, 4.0))
+  for (arm, rec), color in zip(summary["arms"].items(), ("C0", "C3", "C7")):
+    steps = np.array(rec["curve"]["env_steps"])
+    norm = np.array(rec["curve"]["normalized_per_seed"])   # [seeds, evals]
+    for row in norm:
+      ax.plot(steps, row, color=color, alpha=0.35, lw=0.8)
+    ax.plot(steps, norm.mean(axis=0), color=color, lw=2,
+            label=f"{arm} (final {rec['normalized_mean']:.2f})")
+  ax.axhline(PASS_SWIL, color="k", ls="--", lw=0.8)
+  ax.axhline(PASS_CONTROL, color="k", ls=":", lw=0.8)
+  ax.set_xlabel("env steps per seed")
+  ax.set_ylabel("normalized return (eval / demo)")
+  ax.set_title(f"{summary['env']} {summary['variant']}: {summary['seeds']} seeds, "
+               f"{summary['device']}")
+  ax.legend(loc="upper left", fontsize=8)
+  fig.tight_layout()
+  fig.savefig(png, dpi=110)
+  plt.close(fig)
+
+
+def render_table(results_root: Path, cells: Path, env: str) -> str:
+  lines = ["# SWIL imitation ablation (hopper, CPU benchmark)", "",
+           "Made by `python experiments/imitation_check.py` (see its docstring for the "
+           "benchmark). Each row changes one factor of the authors' pipeline "
+           "(`--preset authors`, at the CPU benchmark's UTD 0.25); final normalized return "
+           "per seed (eval / demo return), the best eval seen, and the controls where run.", "",
+           "| variant | swil final (per seed) | mean | best eval mean | zero | flipped | "
+           "steps | seeds | wall s | device |", "|---|---|---|---|---|---|---|---|---|---|"]
+  for variant in VARIANTS:
+    p = cells / f"{cell_name(env, variant, 'swil')}.json"
+    if not p.exists():
+      continue
+    r = json.loads(p.read_text())
+    s = arm_summary(r)
+    ctl = {}
+    for arm in ("zero", "flipped"):
+      q = cells / f"{cell_name(env, variant, arm)}.json"
+      ctl[arm] = f"{json.loads(q.read_text())['normalized_mean']:.2f}" if q.exists() else "-"
+    per = ", ".join(f"{v:.2f}" for v in s["normalized_per_seed"])
+    lines.append(f"| {variant} | {per} | {s['normalized_mean']:.2f} | "
+                 f"{np.mean(s['best_normalized_per_seed']):.2f} | {ctl['zero']} | "
+                 f"{ctl['flipped']} | {r['env_steps']} | {r['seeds']} | "
+                 f"{r['wall_seconds']:.0f} | {r['device']} |")
+  text = "\n".join(lines) + "\n"
+  (results_root / "imitation_ablation.md").write_text(text)
+  return text
+
+
+def main() -> None:
+  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+  p.add_argument("--env", default="hopper")
+  p.add_argument("--backend", default="mjx")
+  p.add_argument("--variants", default="authors", help=f"comma-separated: {', '.join(VARIANTS)}")
+  p.add_argument("--arms", default="swil,zero,flipped")
+  p.add_argument("--seeds", type=int, default=2)
+  p.add_argument("--seed", type=int, default=0)
+  p.add_argument("--steps", type=int, default=150_000)
+  p.add_argument("--eval-every", type=int, default=25_000)
+  p.add_argument("--results", default="experiments/results")
+  p.add_argument("--work", default="runs/imitation")
+  p.add_argument("--render-only", action="store_true")
+  a = p.parse_args()
+  root = Path(a.results)
+  cells = root / "imitation"
+  platform = jax.devices()[0].platform
+  variants = a.variants.split(",")
+  for v in variants:
+    if v not in VARIANTS:
+      p.error(f"unknown variant {v!r}; valid: {', '.join(VARIANTS)}")
+  arms = a.arms.split(",")
+  for arm in arms:
+    if arm not in ARMS:
+      p.error(f"unknown arm {arm!r}; valid: {', '.join(ARMS)}")
+  t0 = time.time()
+  if not a.render_only:
+    for v in variants:
+      for arm in arms:
+        cfg = variant_config(a.env, v, arm, a)
+        common.run_cell(cell_name(a.env, v, arm), cfg, seeds=a.seeds, results=cells,
+                        work=Path(a.work), extra={"variant": v, "arm": arm})
+        write_summary(root, cells, a.env, v, a)
+        render_table(root, cells, a.env)
+  for v in VARIANTS:
+    write_summary(root, cells, a.env, v, a)
+  print(render_table(root, cells, a.env))
+  print(f"total {time.time() - t0:.0f} s on {platform}")
+
+
+if __name__ == "__main__":
+  main()
