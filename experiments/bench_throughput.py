@@ -131,6 +131,7 @@ def main() -> None:
   p.add_argument("--steps", type=int, default=150_000, help="Brax SAC num_timesteps")
   p.add_argument("--seeds", default="1,5,10")
   p.add_argument("--skip-brax", action="store_true")
+  p.add_argument("--skip-ours-sac", action="store_true", help="only the SWIL seed arms")
   p.add_argument("--out", default="experiments/results")
   a = p.parse_args()
 
@@ -174,9 +175,10 @@ def main() -> None:
     derive()
     with open(path, "w") as f:
       json.dump(result, f, indent=2)
-  result["ours_sac"] = time_ours(dataclasses.replace(base, algo="sac"), env, 1, a.repeats)
-  print("ours sac", result["ours_sac"]["env_steps_per_sec_per_seed"], flush=True)
-  save()
+  if not a.skip_ours_sac:
+    result["ours_sac"] = time_ours(dataclasses.replace(base, algo="sac"), env, 1, a.repeats)
+    print("ours sac", result["ours_sac"]["env_steps_per_sec_per_seed"], flush=True)
+    save()
   if not a.skip_brax:
     try:
       result["brax_sac"] = time_brax(a.env, a.backend, a.num_envs, a.batch, a.updates, a.steps,
