@@ -47,6 +47,12 @@ VARIANTS = {
     "authors-absorbing": {"reward": {"absorbing": True}},
     "authors-standardize": {"reward": {"standardize": True}},
     "authors-10-slices": {"disc": {"num_slices": 10}},
+    # Combinations (more than one factor changed), candidates for the defaults.
+    "authors-unbounded-std-unit": {"disc": {"bounded": False},
+                                   "reward": {"standardize": True, "atom_weight": "unit"}},
+    "authors-unbounded-std-unit-absorbing": {
+        "disc": {"bounded": False},
+        "reward": {"standardize": True, "atom_weight": "unit", "absorbing": True}},
     # The defaults before issue 13 (max-SW loss, 10 unbounded slices, nearest rule, unit
     # weights, standardized, relabelled per batch, alpha lr 3e-4, no policy delay).
     "old-defaults": None,

@@ -80,7 +80,10 @@ class DiscConfig:
 @dataclasses.dataclass(frozen=True)
 class RewardConfig:
   """The sliced-Wasserstein atom-replacement reward."""
-  space: str = "sa"             # measurable space X: s, sa, ss, sas, sas_absorbing
+  # Measurable space X: s, sa, ss, sas, sas_absorbing. "sas_absorbing" only appends the
+  # termination flag as a feature; the TD target still stops at termination (reward 0
+  # after a fall). `absorbing` below is DAC's treatment of terminations.
+  space: str = "sa"
   num_atoms: int = 256          # n, sorted atoms per slice (policy and expert)
   num_cached: int = 1           # Q, projection snapshots averaged in the reward
   replace_atoms: bool = False   # paper 3.4 "replacing atoms"

@@ -14,15 +14,21 @@ from swil_jax.types import Transition
 GAINS = (10.0, 2.0, 0.5, 0.5)  # angle, angular velocity, cart position, cart velocity
 
 
-def pendulum_controller(obs: jax.Array) -> jax.Array:
-  """obs [..., 4] = (cart x, pole angle, cart v, pole angular v) -> action [..., 1]."""
+def pendulum_controller(obs: jax.Array, target_x: float = 0.0) -> jax.Array:
+  """obs [..., 4] = (cart x, pole angle, cart v, pole angular v) -> action [..., 1].
+
+  target_x: the cart position the controller holds (0: the rail's centre). The env's
+  reward (1 per step upright) does not depend on it, so a policy that holds the cart at
+  target_x has imitated the demonstration, not just balanced the pole.
+  """
   kp, kd, kx, kv = GAINS
-  u = kp * obs[..., 1:2] + kd * obs[..., 3:4] + kx * obs[..., 0:1] + kv * obs[..., 2:3]
+  u = (kp * obs[..., 1:2] + kd * obs[..., 3:4] + kx * (obs[..., 0:1] - target_x)
+       + kv * obs[..., 2:3])
   return jnp.clip(u, -1.0, 1.0)
 
 
 def pendulum_rollout(episodes: int, length: int, *, backend: str = "positional",
-                     seed: int = 0) -> Transition:
+                     seed: int = 0, target_x: float = 0.0) -> Transition:
   """Full episodes of the controller: Transition of [E, T, ...] float32 numpy arrays,
   truncation 1 at each episode's last step. Raises RuntimeError if an episode falls."""
   from brax import envs
@@ -30,7 +36,7 @@ def pendulum_rollout(episodes: int, length: int, *, backend: str = "positional",
   state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(seed), episodes))
 
   def body(s, _):
-    a = pendulum_controller(s.obs)
+    a = pendulum_controller(s.obs, target_x)
     ns = jax.vmap(env.step)(s, a)
     return ns, Transition(observation=s.obs, action=a, reward=ns.reward,
                           next_observation=ns.obs, termination=ns.done,
