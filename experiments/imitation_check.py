@@ -53,6 +53,10 @@ VARIANTS = {
     "authors-unbounded-std-unit-absorbing": {
         "disc": {"bounded": False},
         "reward": {"standardize": True, "atom_weight": "unit", "absorbing": True}},
+    "authors-nearest-unit-x50": {"reward": {"rule": "nearest", "atom_weight": "unit",
+                                            "scale": 50.0}},
+    "authors-nearest-unit-x200": {"reward": {"rule": "nearest", "atom_weight": "unit",
+                                             "scale": 200.0}},
     # The defaults before issue 13 (max-SW loss, 10 unbounded slices, nearest rule, unit
     # weights, standardized, relabelled per batch, alpha lr 3e-4, no policy delay).
     "old-defaults": None,

@@ -7,7 +7,8 @@ import dataclasses
 from typing import Optional
 
 ENV_NAMES = ("ant", "halfcheetah", "hopper", "humanoid", "walker2d",
-             "inverted_pendulum", "inverted_double_pendulum", "reacher")
+             "inverted_pendulum", "inverted_double_pendulum", "reacher",
+             "point_goal")   # point_goal: a probe env for learning checks (swil_jax/probe.py)
 BACKENDS = ("mjx", "positional", "generalized", "spring")
 SPACES = ("s", "sa", "ss", "sas", "sas_absorbing")
 DISC_LOSSES = ("max_sw", "bce")

@@ -183,6 +183,8 @@ def make_env(cfg: config.EnvConfig, *, fresh_reset: bool = True) -> Env:
     raise ValueError(f'episode_length must be >= 1, got {cfg.episode_length}')
   if cfg.action_repeat < 1:
     raise ValueError(f'action_repeat must be >= 1, got {cfg.action_repeat}')
+  if cfg.name == "point_goal":
+    from swil_jax import probe  # noqa: F401  (registers the probe env with Brax)
   base = brax_envs.get_environment(cfg.name, backend=cfg.backend)
   return TrainingWrapper(brax_training.VmapWrapper(base),
                          episode_length=cfg.episode_length,
