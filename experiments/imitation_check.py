@@ -57,6 +57,8 @@ VARIANTS = {
                                             "scale": 50.0}},
     "authors-nearest-unit-x200": {"reward": {"rule": "nearest", "atom_weight": "unit",
                                              "scale": 200.0}},
+    "authors-transport-absorbing": {"reward": {"rule": "nearest", "atom_weight": "unit",
+                                               "form": "transport", "absorbing": True}},
     # The defaults before issue 13 (max-SW loss, 10 unbounded slices, nearest rule, unit
     # weights, standardized, relabelled per batch, alpha lr 3e-4, no policy delay).
     "old-defaults": None,

@@ -14,6 +14,7 @@ SPACES = ("s", "sa", "ss", "sas", "sas_absorbing")
 DISC_LOSSES = ("max_sw", "bce")
 REWARD_RULES = ("nearest", "right")       # swil_jax/reward.py: RULES
 ATOM_WEIGHTS = ("unit", "1/n")
+REWARD_FORMS = ("replacement", "transport")  # swil_jax/reward.py: FORMS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,6 +93,10 @@ class RewardConfig:
   # Which policy atom a sample replaces: "nearest" (paper) or "right", the first atom
   # >= the sample (the authors' default "diff"; reward.py: nearest_atom).
   rule: str = "nearest"
+  # "replacement": minus the change of W2^2 when the sample replaces its atom (eq. 5);
+  # "transport": minus the sample's squared distance to the matched expert quantile
+  # (smooth in x; the authors' non-default branch). reward.py: FORMS.
+  form: str = "replacement"
   # Weight of one atom in the reward: "unit" (per-slice term (x-e)^2 - (a-e)^2) or
   # "1/n" (divided by n: the exact change of SW2^2; the authors' default).
   atom_weight: str = "unit"

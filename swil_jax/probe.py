@@ -2,12 +2,13 @@
 
 A point on a rail, x in [-1, 1], moves by x' = clip(x + STEP * a, -1, 1) for an action
 a in [-1, 1]; episodes start at x ~ U(-1, 1) and never terminate (the wrapper's time
-limit ends them). The env reward 1 - |x' - TARGET| scores how close the point stays to
-TARGET, which only the demonstrations show: the scripted expert (`goal_controller`)
-drives there and holds. SAC's entropy bonus alone gives a random walk (return ~0.3 of
-the expert's over 50 steps), a sign-flipped imitation reward drives away from the
-demos (negative return), so a learning check on this env fails under both controls,
-unlike inverted_pendulum, which the entropy bonus alone balances (issue 13).
+limit ends them). The env reward exp(-((x' - TARGET) / WIDTH)^2) scores how close the
+point stays to TARGET, which only the demonstrations show: the scripted expert
+(`goal_controller`) drives there and holds. SAC's entropy bonus alone gives a random
+walk, a constant action parks the point at a rail end (reward ~0 there), a
+sign-flipped imitation reward drives away from the demos, so a learning check on this
+env fails under both controls, unlike inverted_pendulum, which the entropy bonus alone
+balances (issue 13).
 
 Observation [x] (O = 1), action [a] (A = 1). Pure jax.numpy: ~10^6 steps/s on a CPU.
 """
@@ -20,8 +21,9 @@ from brax.envs.base import Env, State
 from swil_jax.types import Transition
 
 NAME = "point_goal"
-TARGET = 0.7
+TARGET = 0.5
 STEP = 0.1
+WIDTH = 0.15
 
 
 class PointGoal(Env):
@@ -38,7 +40,7 @@ class PointGoal(Env):
 
   def step(self, state: State, action: jax.Array) -> State:
     x = jnp.clip(state.obs + STEP * jnp.clip(action, -1.0, 1.0), -1.0, 1.0)
-    reward = 1.0 - jnp.abs(x[0] - TARGET)
+    reward = jnp.exp(-jnp.square((x[0] - TARGET) / WIDTH))
     return state.replace(obs=x, reward=reward, done=jnp.zeros(()))
 
   @property

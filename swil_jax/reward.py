@@ -37,6 +37,11 @@ _SEARCH_METHODS = ("scan", "scan_unrolled", "sort", "compare_all")
 # neighbours (the paper, the authors' "diff2"), or always the right neighbour,
 # the first atom >= x (the authors' default "diff").
 RULES = ("nearest", "right")
+# What a sample is paid (`atom_replacement_reward`): "replacement" (paper eq. 5), minus
+# the change of W2^2 when the sample replaces its atom, (x - e)^2 - (a - e)^2; or
+# "transport", minus the sample's own transport cost (x - e)^2 to the expert quantile of
+# its atom's rank (the authors' non-default branch that drops the (a - e)^2 baseline).
+FORMS = ("replacement", "transport")
 
 
 # ----------------------------------------------------------------------------
@@ -411,10 +416,16 @@ def _check_atoms(policy_atoms: jax.Array, expert_atoms: jax.Array,
 
 def _replacement_terms(policy_atoms: jax.Array, matched: jax.Array,
                        x: jax.Array, method: Optional[str],
-                       rule: str = "nearest") -> tuple[jax.Array, jax.Array]:
-  """Rank of the replaced atom and n * (change of W2^2), per slice: [K, B]."""
+                       rule: str = "nearest",
+                       form: str = "replacement") -> tuple[jax.Array, jax.Array]:
+  """Rank of the replaced atom and n * (change of W2^2), per slice: [K, B].
+
+  form="transport": the second output is (x - e)^2 instead (see FORMS).
+  """
   rank, a_near = nearest_atom(policy_atoms, x, method=method, rule=rule)
   e_near = jnp.take_along_axis(matched, rank, axis=-1)
+  if form == "transport":
+    return rank, jnp.square(x - e_near)
   # (x - e)^2 - (a - e)^2, factored to avoid cancellation when x ~ a.
   return rank, (x - a_near) * (x + a_near - 2.0 * e_near)
 
@@ -431,7 +442,8 @@ def atom_replacement_reward(policy_atoms: jax.Array, expert_atoms: jax.Array,
                             samples: jax.Array, *, normalize: bool = False,
                             scale: float = 1.0,
                             method: Optional[str] = None,
-                            rule: str = "nearest") -> jax.Array:
+                            rule: str = "nearest",
+                            form: str = "replacement") -> jax.Array:
   """Atom-replacement reward of SWIL (paper eq. 5), exact, O(B K log n).
 
   For each sample b and slice k, the sample x = samples[b, k] replaces the
@@ -476,6 +488,11 @@ def atom_replacement_reward(policy_atoms: jax.Array, expert_atoms: jax.Array,
       With "right" the replaced atom a_k >= x, so where the policy atoms lie
       above the expert's (x, a_k > e_bar_k) every sample gets a reward >= 0:
       a built-in bonus for being sampled at all (REFERENCES.md, authors' code).
+    form: "replacement" (eq. 5, default) or "transport": -(x - e_bar_k)^2, the
+      sample's own cost under the monotone coupling, without the (a_k - e_bar_k)^2
+      baseline. Inside the policy's support the replacement reward is a sawtooth in
+      x with mean ~0 over each atom's cell (the baseline jumps from cell to cell);
+      the transport reward is smooth and grows toward the expert quantile.
 
   Returns:
     [B] rewards; positive where the replacement lowers the distance.
@@ -486,7 +503,9 @@ def atom_replacement_reward(policy_atoms: jax.Array, expert_atoms: jax.Array,
   _check_atoms(policy_atoms, expert_atoms, samples)
   n = policy_atoms.shape[1]
   matched = match_expert_atoms(expert_atoms, n)
-  _, change = _replacement_terms(policy_atoms, matched, samples.T, method, rule)
+  if form not in FORMS:
+    raise ValueError(f"form must be one of {FORMS}, got {form!r}.")
+  _, change = _replacement_terms(policy_atoms, matched, samples.T, method, rule, form)
   return _finish_reward(change, n, normalize, scale)
 
 
@@ -709,7 +728,8 @@ def cached_reward(policy_atoms_q: jax.Array, expert_atoms_q: jax.Array,
                   samples_q: jax.Array, *, valid: Optional[jax.Array] = None,
                   normalize: bool = False, scale: float = 1.0,
                   method: Optional[str] = None,
-                  rule: str = "nearest") -> jax.Array:
+                  rule: str = "nearest",
+                  form: str = "replacement") -> jax.Array:
   """Atom-replacement reward averaged over Q cached projection snapshots.
 
   Args:
@@ -731,7 +751,7 @@ def cached_reward(policy_atoms_q: jax.Array, expert_atoms_q: jax.Array,
   samples_q = jnp.asarray(samples_q)
   _check_cached(policy_atoms_q, expert_atoms_q, samples_q, valid)
   reward_fn = functools.partial(atom_replacement_reward, normalize=normalize,
-                                scale=scale, method=method, rule=rule)
+                                scale=scale, method=method, rule=rule, form=form)
   rewards = jax.vmap(reward_fn)(policy_atoms_q, expert_atoms_q, samples_q)
   return _masked_mean(rewards, valid)
 
@@ -739,7 +759,8 @@ def cached_reward(policy_atoms_q: jax.Array, expert_atoms_q: jax.Array,
 def cache_reward(cache: AtomCache, samples_q: jax.Array, *,
                  normalize: bool = False, scale: float = 1.0,
                  method: Optional[str] = None,
-                 rule: str = "nearest") -> jax.Array:
+                 rule: str = "nearest",
+                 form: str = "replacement") -> jax.Array:
   """`cached_reward` over the valid slots of an `AtomCache`.
 
   Args:
@@ -755,7 +776,8 @@ def cache_reward(cache: AtomCache, samples_q: jax.Array, *,
     [B] rewards averaged over valid slots (0 before the first push).
   """
   return cached_reward(cache.policy, cache.expert, samples_q, valid=cache.valid,
-                       normalize=normalize, scale=scale, method=method, rule=rule)
+                       normalize=normalize, scale=scale, method=method, rule=rule,
+                       form=form)
 
 
 def cache_replace_atoms(cache: AtomCache, samples_q: jax.Array, *,

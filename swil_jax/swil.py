@@ -61,6 +61,7 @@ def make_swil(cfg: Any, obs_size: int, action_size: int) -> imitation.ImitationR
   q, n = rcfg.num_cached, rcfg.num_atoms
   batch = max(dcfg.batch_size, n)
   per_atom = dict(normalize=rcfg.atom_weight == "1/n", rule=rcfg.rule)
+  form = rcfg.form
   featurize = lambda t: features(t, rcfg.space, absorbing)
 
   def init(key: jax.Array, expert: Transition) -> SWILState:
@@ -106,7 +107,8 @@ def make_swil(cfg: Any, obs_size: int, action_size: int) -> imitation.ImitationR
 
   def atom_reward(state: SWILState, x: jax.Array) -> jax.Array:
     """[B] eq. (5) reward of features x [B, F] against the cached atoms (scaled)."""
-    return sw.cache_reward(state.cache, project_q(state, x), scale=rcfg.scale, **per_atom)
+    return sw.cache_reward(state.cache, project_q(state, x), scale=rcfg.scale, form=form,
+                           **per_atom)
 
   def finish(state: SWILState, r: jax.Array, t: Transition) -> jax.Array:
     """Adds the offset and, with absorbing states, the terminal steps' absorbing tail."""
@@ -128,7 +130,12 @@ def make_swil(cfg: Any, obs_size: int, action_size: int) -> imitation.ImitationR
     cache, rep = sw.cache_replace_atoms(state.cache, project_q(state, featurize(fresh)),
                                         scale=rcfg.scale, **per_atom)
     # The online reward of each fresh sample is the one it got against the atoms it saw.
-    stored = fresh.reward if rcfg.relabel else finish(state, rep.reward, fresh)
+    if rcfg.relabel:
+      stored = fresh.reward
+    elif form == "transport":   # paid against the atoms it saw, before replacing
+      stored = reward(state, fresh, ctx)
+    else:
+      stored = finish(state, rep.reward, fresh)
     return state.replace(cache=cache), stored
 
   return imitation.ImitationReward(name="swil", init=init, update=update, observe=observe,

@@ -191,6 +191,8 @@ def validate(cfg: TrainConfig, *, seeds: int = 1, devices: Optional[Sequence[Any
        f"unknown disc.loss {cfg.disc.loss!r}; valid: {', '.join(config_lib.DISC_LOSSES)}")
   need(cfg.reward.rule in config_lib.REWARD_RULES,
        f"unknown reward.rule {cfg.reward.rule!r}; valid: {', '.join(config_lib.REWARD_RULES)}")
+  need(cfg.reward.form in config_lib.REWARD_FORMS,
+       f"unknown reward.form {cfg.reward.form!r}; valid: {', '.join(config_lib.REWARD_FORMS)}")
   need(cfg.reward.atom_weight in config_lib.ATOM_WEIGHTS,
        f"unknown reward.atom_weight {cfg.reward.atom_weight!r}; valid: "
        f"{', '.join(config_lib.ATOM_WEIGHTS)}")

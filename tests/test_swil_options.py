@@ -320,3 +320,17 @@ def test_absorbing_state_is_learned_as_non_expert():
   r_live = imit.reward(state, t, PolicyContext())
   r_term = imit.reward(state, t._replace(termination=jnp.ones(4)), PolicyContext())
   assert np.all(np.asarray(r_term) < np.asarray(r_live))
+
+
+def test_transport_form_hand_computed(x64):
+  policy, expert = jnp.array([[0.0, 1.0, 2.0]]), jnp.array([[-1.0, 0.0, 1.0]])
+  x = jnp.array([[0.4], [0.6], [5.0]])
+  # nearest: 0.4 -> rank 0 (e=-1): -(1.4)^2; 0.6 -> rank 1 (e=0): -0.36; 5 -> rank 2: -16.
+  got = R.atom_replacement_reward(policy, expert, x, form="transport")
+  np.testing.assert_allclose(got, [-1.96, -0.36, -16.0], rtol=1e-12)
+  # right: 0.4 -> rank 1 (e=0): -0.16.
+  got = R.atom_replacement_reward(policy, expert, x, form="transport", rule="right",
+                                  normalize=True)
+  np.testing.assert_allclose(got, np.array([-0.16, -0.36, -16.0]) / 3, rtol=1e-12)
+  with pytest.raises(ValueError, match="form must be one of"):
+    R.atom_replacement_reward(policy, expert, x, form="w1")

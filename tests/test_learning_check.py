@@ -1,0 +1,63 @@
+"""A learning check that a zero or sign-flipped imitation reward cannot pass (issue 13).
+
+The inverted_pendulum checks of test_train.py also pass with the SWIL reward zeroed or
+flipped (SAC's entropy bonus alone balances the pole), so they show that the trainer
+runs end to end, not that SWIL imitates. Here the env is `point_goal`
+(swil_jax/probe.py): a point on a rail whose env reward is high only near a target that
+only the demos show. The check: the final deterministic eval reaches CHECK of the demo
+return within STEPS env steps, mean over 2 vmapped seeds.
+
+  positive control: SAC on the env reward passes it (0.81 / 0.95 per seed measured);
+  negative controls: the imitation reward zeroed, and sign-flipped, fail it;
+  SWIL: does not pass it yet at this budget (xfail, strict: the day it passes, this
+    test turns red and the xfail must go).
+"""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from swil_jax import train
+from swil_jax.config import DiscConfig, EnvConfig, RewardConfig, SACConfig, TrainConfig
+
+CHECK = 0.6
+STEPS = 2256
+
+
+def probe_config(demos: str, **kw) -> TrainConfig:
+  base = TrainConfig(
+      env=EnvConfig(name="point_goal", backend="positional", episode_length=50),
+      algo="swil", demos=demos, num_demos=4, num_envs=4, total_steps=STEPS,
+      learning_starts=256, log_every=500, eval_every=500, checkpoint_every=0,
+      eval_episodes=8, buffer_size=10_000, sac=SACConfig(batch_size=64),
+      disc=DiscConfig(batch_size=64), reward=RewardConfig(num_atoms=64))
+  return dataclasses.replace(base, **kw)
+
+
+def normalized(cfg: TrainConfig) -> np.ndarray:
+  r = train.train(cfg, seeds=2)
+  assert r.normalized_return is not None
+  return r.normalized_return
+
+
+def with_scale(cfg: TrainConfig, scale: float) -> TrainConfig:
+  return dataclasses.replace(cfg, reward=dataclasses.replace(cfg.reward, scale=scale))
+
+
+def test_ground_truth_sac_passes_the_check(goal_demos):
+  norm = normalized(probe_config(goal_demos, algo="sac"))
+  assert norm.mean() >= CHECK, norm
+
+
+@pytest.mark.parametrize("scale", [0.0, -1.0], ids=["zeroed", "flipped"])
+def test_swil_reward_zeroed_or_flipped_fails_the_check(goal_demos, scale):
+  norm = normalized(with_scale(probe_config(goal_demos), scale))
+  assert norm.mean() < CHECK, norm
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="SWIL does not reach the check at this budget yet "
+                   "(measured 0.28 / 0.37 with the defaults; issue 13)")
+def test_swil_passes_the_check(goal_demos):
+  norm = normalized(probe_config(goal_demos))
+  assert norm.mean() >= CHECK, norm
