@@ -167,8 +167,13 @@ def render_table(results_root: Path, cells: Path, env: str) -> str:
            "benchmark). Each row changes one factor of the authors' pipeline "
            "(`--preset authors`, at the CPU benchmark's UTD 0.25); final normalized return "
            "per seed (eval / demo return), the best eval seen, and the controls where run.", "",
-           "| variant | swil final (per seed) | mean | best eval mean | zero | flipped | "
-           "steps | seeds | wall s | device |", "|---|---|---|---|---|---|---|---|---|---|"]
+           "`train r/step`: the ground-truth env reward per step of the (stochastic) "
+           "training policy over the last 4k steps (the expert's demos: 2.90 per step); a "
+           "value near it with a low eval return means a gait like the expert's that falls.",
+           "",
+           "| variant | swil final (per seed) | mean | best eval mean | train r/step | zero | "
+           "flipped | steps | seeds | wall s | device |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
   for variant in VARIANTS:
     p = cells / f"{cell_name(env, variant, 'swil')}.json"
     if not p.exists():
@@ -180,8 +185,11 @@ def render_table(results_root: Path, cells: Path, env: str) -> str:
       q = cells / f"{cell_name(env, variant, arm)}.json"
       ctl[arm] = f"{json.loads(q.read_text())['normalized_mean']:.2f}" if q.exists() else "-"
     per = ", ".join(f"{v:.2f}" for v in s["normalized_per_seed"])
+    metrics = cells / "runs" / r["name"] / "metrics.jsonl"
+    last = json.loads(metrics.read_text().splitlines()[-1]) if metrics.exists() else {}
+    train_r = f"{last['train_env_reward']:.2f}" if "train_env_reward" in last else "-"
     lines.append(f"| {variant} | {per} | {s['normalized_mean']:.2f} | "
-                 f"{np.mean(s['best_normalized_per_seed']):.2f} | {ctl['zero']} | "
+                 f"{np.mean(s['best_normalized_per_seed']):.2f} | {train_r} | {ctl['zero']} | "
                  f"{ctl['flipped']} | {r['env_steps']} | {r['seeds']} | "
                  f"{r['wall_seconds']:.0f} | {r['device']} |")
   text = "\n".join(lines) + "\n"
