@@ -27,8 +27,15 @@ Safety, as measured with orbax-checkpoint 0.12.13 on a local filesystem:
   unreadable newer ones are moved to `<directory>_corrupt/` (kept for inspection,
   and out of the way: orbax refuses to save a step that already exists).
 - Retention: the last `keep` steps (orbax `max_to_keep`); older ones are deleted
-  after each save.
+  after each save, so `keep + 1` exist while one is written.
+- A full disk (measured on a size-limited tmpfs: tensorstore raises ValueError
+  "RESOURCE_EXHAUSTED ... No space left on device [os_error_code='28']"). `save`
+  removes the half-written step, so the space it took is free again and the
+  previous steps are untouched, and raises `DiskFull` naming the directory, the
+  size of a checkpoint (`state_bytes`) and the free space.
 """
+import errno
+import glob
 import os
 import shutil
 import time
@@ -46,6 +53,68 @@ _INTEGRITY = "_integrity"   # reserved key of the meta JSON
 
 class CheckpointError(RuntimeError):
   """No checkpoint of a run could be restored."""
+
+
+class DiskFull(OSError):
+  """A write of the run directory met a full disk (or quota); what was there is intact."""
+
+  def __init__(self, message: str):
+    super().__init__(errno.ENOSPC, message)
+
+  def __str__(self) -> str:
+    return self.strerror
+
+
+_FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
+_FULL_TEXT = ("No space left on device", "Disk quota exceeded",
+              *(f"os_error_code='{n}'" for n in _FULL_ERRNOS))
+
+
+def is_disk_full(e: BaseException) -> bool:
+  """Whether `e` (or an exception it was raised from) is ENOSPC / EDQUOT.
+
+  Python file writes raise OSError with the errno; tensorstore (orbax) raises a
+  ValueError whose text carries `os_error_code='28'`.
+  """
+  seen = set()
+  while e is not None and id(e) not in seen:
+    seen.add(id(e))
+    if isinstance(e, DiskFull) or (isinstance(e, OSError) and e.errno in _FULL_ERRNOS):
+      return True
+    if any(t in str(e) for t in _FULL_TEXT):
+      return True
+    e = e.__cause__ or e.__context__
+  return False
+
+
+def state_bytes(tree: Any) -> int:
+  """Bytes of a checkpoint's arrays: the leaves' sizes (concrete or ShapeDtypeStruct).
+
+  Orbax compresses the arrays, so the files are at most about this size (measured in
+  docs/cluster.md); PRNG keys count as their uint32 data.
+  """
+  total = 0
+  for t in jax.tree.leaves(tree):
+    if _is_key(t):
+      t = jax.eval_shape(jax.random.key_data, t)
+    total += int(np.prod(t.shape, dtype=np.int64)) * np.dtype(t.dtype).itemsize
+  return total
+
+
+def free_bytes(path: str) -> Optional[int]:
+  """Free bytes on the filesystem holding `path` (or its nearest existing parent)."""
+  path = os.path.abspath(path)
+  while not os.path.exists(path) and os.path.dirname(path) != path:
+    path = os.path.dirname(path)
+  try:
+    return shutil.disk_usage(path).free
+  except OSError:
+    return None
+
+
+def mb(n: Optional[float]) -> str:
+  """A byte count for messages: '12.3 MB' (10^6 bytes)."""
+  return "unknown" if n is None else f"{n / 1e6:.1f} MB"
 
 
 def _is_key(x: Any) -> bool:
@@ -151,8 +220,29 @@ class Checkpointer:
     integrity = {"crc32": {k: _crc(v) for k, v in arrays.items()}, "key_impls": impls}
     args = ocp.args.Composite(state=ocp.args.StandardSave(arrays),
                               meta=ocp.args.JsonSave(dict(meta, **{_INTEGRITY: integrity})))
-    self._manager.save(step, args=args, force=True)
-    self._manager.wait_until_finished()
+    try:
+      self._manager.save(step, args=args, force=True)
+      self._manager.wait_until_finished()
+    except Exception as e:  # noqa: BLE001 -- undo the half-written step, then re-raise
+      self._discard_unfinished(step)
+      if not is_disk_full(e):
+        raise
+      need = sum(a.nbytes for a in arrays.values())
+      kept = self.steps()
+      raise DiskFull(
+          f"no space left on device while saving checkpoint {step} to {self.directory}: a "
+          f"checkpoint of this run takes up to {mb(need)} ({len(arrays)} arrays; orbax "
+          f"compresses them), {mb(free_bytes(self.directory))} is free there now, and with "
+          f"keep_checkpoints={self.keep} up to {self.keep + 1} checkpoints exist while one is "
+          f"saved ({mb((self.keep + 1) * need)}). The half-written checkpoint was removed; "
+          + (f"the previous checkpoints ({', '.join(map(str, kept))}) are intact"
+             if kept else "there is no earlier checkpoint")) from e
+
+  def _discard_unfinished(self, step: int) -> None:
+    """Removes what a failed save of `step` left (its tmp directory), so it frees the space."""
+    for p in glob.glob(os.path.join(glob.escape(self.directory), f"{step}{TMP_SUFFIX}*")):
+      shutil.rmtree(p, ignore_errors=True)
+    self._manager.reload()
 
   def restore(self, step: int, template: Any) -> tuple[Any, dict[str, Any]]:
     """Restores one step into the structure of `template`; raises if it is unreadable."""

@@ -10,18 +10,27 @@ Layout of `--out DIR`:
   policy/         orbax checkpoint of the SAC policy params + obs normalizer (all seeds)
   policy.json     what `swil_jax.policy.load_policy` needs to rebuild the policy
   summary.json    final eval returns, normalized returns, wall times
+
+Every write either completes or leaves the file as it was: whole-file writes go through a
+temporary file and a rename, appends are cut back to their old size when they fail. A full
+disk (ENOSPC / EDQUOT) raises `checkpoint.DiskFull` naming the file, the bytes it needed,
+the free space and the size of one checkpoint of the run (docs/cluster.md).
 """
+import contextlib
 import dataclasses
 import json
 import os
 import platform
+import shlex
 import sys
 import time
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Iterator, Optional
 
 import jax
 import numpy as np
+
+from swil_jax.checkpoint import DiskFull, free_bytes, is_disk_full, mb, state_bytes
 
 
 def _versions() -> dict[str, str]:
@@ -36,13 +45,75 @@ def _versions() -> dict[str, str]:
   return out
 
 
+def resume_command(out_dir: Any) -> str:
+  """The shell command that continues the run in `out_dir`."""
+  return f"python -m swil_jax.train --out {shlex.quote(str(out_dir))} --resume"
+
+
 def _atomic_write(path: Path, text: str) -> None:
+  """Writes `path` whole or not at all (a temporary file, fsync, rename)."""
   tmp = path.with_name(path.name + ".tmp")
-  with open(tmp, "w") as f:
-    f.write(text)
-    f.flush()
-    os.fsync(f.fileno())
-  os.replace(tmp, path)
+  try:
+    with open(tmp, "w") as f:
+      f.write(text)
+      f.flush()
+      os.fsync(f.fileno())
+    os.replace(tmp, path)
+  except BaseException:
+    with contextlib.suppress(OSError):
+      os.unlink(tmp)
+    raise
+
+
+def _append(path: Path, text: str) -> None:
+  """Appends `text` durably (fsync); on failure the file is cut back to its old size."""
+  data = text.encode()
+  fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+  try:
+    size = os.fstat(fd).st_size
+    try:
+      view = memoryview(data)
+      while view:
+        view = view[os.write(fd, view):]
+      os.fsync(fd)
+    except BaseException:
+      with contextlib.suppress(OSError):
+        os.ftruncate(fd, size)
+      raise
+  finally:
+    os.close(fd)
+
+
+class _TensorBoard:
+  """TensorBoard scalars, written synchronously.
+
+  tensorboardX's SummaryWriter writes from a thread; on a full disk that thread dies and
+  its bounded queue then blocks the training loop forever (seen on a 200 kB tmpfs). This
+  writes the same event files (tensorboardX's EventsWriter and protos) in the caller's
+  thread, so a failed write raises where it happens.
+  """
+
+  def __init__(self, logdir: Path, purge_step: Optional[int]):
+    from tensorboardX.event_file_writer import EventsWriter
+    from tensorboardX.proto import event_pb2
+    self._pb = event_pb2
+    logdir.mkdir(parents=True, exist_ok=True)
+    self._writer = EventsWriter(str(logdir / "events"))   # + the file_version event
+    if purge_step is not None:   # TensorBoard hides older events from this step on
+      self._writer.write_event(event_pb2.Event(
+          wall_time=time.time(), step=purge_step,
+          session_log=event_pb2.SessionLog(status=event_pb2.SessionLog.START)))
+    self._writer.flush()
+
+  def add_scalars(self, scalars: dict[str, float], step: int) -> None:
+    from tensorboardX.summary import scalar
+    now = time.time()
+    for k, v in scalars.items():
+      self._writer.write_event(self._pb.Event(wall_time=now, step=step, summary=scalar(k, v)))
+    self._writer.flush()
+
+  def close(self) -> None:
+    self._writer.close()
 
 
 def _flatten(d: dict, prefix: str = "") -> dict:
@@ -80,6 +151,7 @@ class RunDir:
     from swil_jax.checkpoint import Checkpointer
     check_run_dir(out_dir, resume=resume)
     self.path = Path(out_dir)
+    self.state_bytes: Optional[int] = None   # one checkpoint's arrays; set by train()
     self.path.mkdir(parents=True, exist_ok=True)
     record = {"config": dataclasses.asdict(cfg), "seeds": seeds}
     cfg_path = self.path / "config.json"
@@ -88,7 +160,9 @@ class RunDir:
     else:
       record.update(versions=_versions(), argv=sys.argv, created=time.strftime("%Y-%m-%dT%H:%M:%S"),
                     device=jax.devices()[0].device_kind)
-      _atomic_write(cfg_path, json.dumps(record, indent=2))
+      text = json.dumps(record, indent=2)
+      with self._writes("the run's config", cfg_path, len(text)):
+        _atomic_write(cfg_path, text)
     self.checkpointer = Checkpointer(str(self.path / "checkpoints"), keep=cfg.keep_checkpoints)
     self.metrics_path = self.path / "metrics.jsonl"
     self._tb = None          # TensorBoard writer, opened on the first metrics line
@@ -123,6 +197,26 @@ class RunDir:
     raise ConfigError(f"--resume: the config differs from {cfg_path} ({'; '.join(diff)}); resume "
                       "with the stored config (no other flags)")
 
+  @contextlib.contextmanager
+  def _writes(self, what: str, path: Path, nbytes: Optional[int] = None) -> Iterator[None]:
+    """Turns a full-disk error inside the block into DiskFull with the numbers to fix it."""
+    try:
+      yield
+    except DiskFull:
+      raise
+    except Exception as e:  # noqa: BLE001 -- only disk-full errors are translated
+      if not is_disk_full(e):
+        raise
+      size = f" ({nbytes} bytes)" if nbytes is not None and nbytes < 10_000 else (
+          f" ({mb(nbytes)})" if nbytes is not None else "")
+      ckpt = (f"; one checkpoint of this run takes up to {mb(self.state_bytes)} "
+              f"(keep_checkpoints={self.checkpointer.keep}: up to "
+              f"{mb((self.checkpointer.keep + 1) * self.state_bytes)} while one is saved)"
+              if self.state_bytes and hasattr(self, "checkpointer") else "")
+      raise DiskFull(f"no space left on device while writing {what} to {path}{size}: "
+                     f"{mb(free_bytes(str(path)))} is free there{ckpt}; the files already "
+                     "written are intact") from e
+
   def truncate_metrics(self, env_steps: int) -> list[dict]:
     """Keeps only metrics lines up to `env_steps` (the restored checkpoint); returns them."""
     if not self.metrics_path.exists():
@@ -136,55 +230,71 @@ class RunDir:
       if line.get("env_steps", 0) > env_steps:
         break
       kept.append(line)
-    _atomic_write(self.metrics_path, "".join(json.dumps(x) + "\n" for x in kept))
+    text = "".join(json.dumps(x) + "\n" for x in kept)
+    with self._writes("metrics.jsonl (cut back to the checkpoint)", self.metrics_path, len(text)):
+      _atomic_write(self.metrics_path, text)
     # TensorBoard: hide events the killed run wrote after this point.
     self._tb_purge_step = env_steps + 1
     return kept
 
-  def _tensorboard(self):
+  def _tensorboard(self) -> Optional[_TensorBoard]:
     if self._tb is None:
       try:
-        from tensorboardX import SummaryWriter
+        import tensorboardX  # noqa: F401
       except ImportError:  # tensorboardX is a dependency; tolerate its absence
         self._tb = False
         return None
-      self._tb = SummaryWriter(str(self.path / "tb"), purge_step=self._tb_purge_step)
+      self._tb = _TensorBoard(self.path / "tb", self._tb_purge_step)
     return self._tb or None
 
   def append_metrics(self, line: dict) -> None:
-    with open(self.metrics_path, "a") as f:
-      f.write(json.dumps(line) + "\n")
-      f.flush()
-      os.fsync(f.fileno())
+    text = json.dumps(line) + "\n"
+    with self._writes(f"the metrics line of chunk {line.get('chunk')}", self.metrics_path,
+                      len(text)):
+      _append(self.metrics_path, text)
     step = line["env_steps"]
     scalars = {k: v for k, v in line.items() if isinstance(v, (int, float)) and k != "env_steps"}
-    tb = self._tensorboard()
-    if tb is not None:
-      for k, v in scalars.items():
-        tb.add_scalar(k, v, step)
-      tb.flush()
+    with self._writes("TensorBoard events", self.path / "tb"):
+      tb = self._tensorboard()
+      if tb is not None:
+        tb.add_scalars(scalars, step)
     if self._wandb is not None:
       self._wandb.log(scalars, step=step)
 
   def log_event(self, event: dict) -> None:
-    event = dict(event, time=time.strftime("%Y-%m-%dT%H:%M:%S"))
-    with open(self.path / "events.jsonl", "a") as f:
-      f.write(json.dumps(event) + "\n")
+    text = json.dumps(dict(event, time=time.strftime("%Y-%m-%dT%H:%M:%S"))) + "\n"
+    path = self.path / "events.jsonl"
+    with self._writes("an event", path, len(text)):
+      _append(path, text)
 
   def finish(self, result: Any, *, init_time: float, compile_time: float, expert: Any, obs_size: int,
              action_size: int) -> None:
     """Saves the policy and summary.json."""
+    import shutil
+
     import orbax.checkpoint as ocp
+
+    from swil_jax.checkpoint import TMP_SUFFIX
     cfg = json.loads((self.path / "config.json").read_text())
     policy_dir = self.path / "policy"
-    if policy_dir.exists():
-      import shutil
-      shutil.rmtree(policy_dir)
-    with ocp.StandardCheckpointer() as ckpt:
-      ckpt.save(str(policy_dir.resolve()), jax.device_get(result.policy_params))
-    _atomic_write(self.path / "policy.json", json.dumps({
-        "env": cfg["config"]["env"], "sac": cfg["config"]["sac"], "seeds": cfg["seeds"],
-        "obs_size": obs_size, "action_size": action_size}, indent=2))
+    params = jax.device_get(result.policy_params)
+
+    def remove_policy():   # a policy/ cut short, and orbax's temporary directory
+      for p in [policy_dir, *self.path.glob("policy" + TMP_SUFFIX + "*")]:
+        shutil.rmtree(p, ignore_errors=True)
+    remove_policy()
+    with self._writes("the policy", policy_dir, state_bytes(params)):
+      try:
+        with ocp.StandardCheckpointer() as ckpt:
+          ckpt.save(str(policy_dir.resolve()), params)
+      except BaseException:
+        remove_policy()
+        raise
+    text = json.dumps({"env": cfg["config"]["env"], "sac": cfg["config"]["sac"],
+                       "seeds": cfg["seeds"], "obs_size": obs_size, "action_size": action_size},
+                      indent=2)
+    with self._writes("policy.json", self.path / "policy.json", len(text)):
+      _atomic_write(self.path / "policy.json", text)
     summary = {
         "env_steps": result.metrics[-1]["env_steps"] if result.metrics else None,
         "eval_return_mean_per_seed": (result.eval_returns.mean(axis=1).tolist()
@@ -199,7 +309,9 @@ class RunDir:
         "train_seconds": float(sum(m["chunk_seconds"] for m in result.metrics)),
         "device": jax.devices()[0].device_kind,
     }
-    _atomic_write(self.path / "summary.json", json.dumps(summary, indent=2))
+    text = json.dumps(summary, indent=2)
+    with self._writes("summary.json", self.path / "summary.json", len(text)):
+      _atomic_write(self.path / "summary.json", text)
     if self._tb:
       self._tb.close()
     if self._wandb is not None:

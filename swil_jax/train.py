@@ -30,6 +30,7 @@ import numpy as np
 
 from swil_jax import config as config_lib
 from swil_jax import imitation as imitation_lib
+from swil_jax import preempt
 from swil_jax import replay as replay_lib
 from swil_jax import rollout
 from swil_jax import sac as sac_lib
@@ -515,7 +516,20 @@ def train(cfg: TrainConfig, *, seeds: int = 1, out_dir: Optional[str] = None,
       layout follows cfg.shard_seeds / cfg.shard_envs (swil_jax/sharding.py).
   Returns:
     TrainResult with final state, per-seed policy params, metrics and final eval.
+  Raises:
+    preempt.TrainingStopped: a SIGTERM or SIGINT came (handled while this runs, in the
+      main thread): the chunk in flight was finished, logged and checkpointed (unless
+      checkpoint_every=0); `resume=True` continues exactly (docs/cluster.md).
+    checkpoint.DiskFull: a write to out_dir met a full disk; what was written is intact.
   """
+  with preempt.StopOnSignal() as stop:
+    return _train(cfg, seeds=seeds, out_dir=out_dir, resume=resume, progress=progress,
+                  stop_after_chunks=stop_after_chunks, wandb=wandb, devices=devices, stop=stop)
+
+
+def _train(cfg: TrainConfig, *, seeds: int, out_dir: Optional[str], resume: bool, progress: bool,
+           stop_after_chunks: Optional[int], wandb: bool, devices: Optional[Sequence[Any]],
+           stop: preempt.StopOnSignal) -> TrainResult:
   from swil_jax import runlog
   validate(cfg, seeds=seeds, devices=devices)
   if out_dir:
@@ -560,6 +574,8 @@ def train(cfg: TrainConfig, *, seeds: int = 1, out_dir: Optional[str] = None,
   if state is None:
     state = pipe.init(train_keys, experts)
   jax.block_until_ready(state)
+  if run is not None:   # for the disk-full messages
+    run.state_bytes = runlog.state_bytes(state)
   init_time = time.time() - t0
   t0 = time.time()
   chunk_fn = pipe.chunk.lower(state, experts).compile()
@@ -568,8 +584,11 @@ def train(cfg: TrainConfig, *, seeds: int = 1, out_dir: Optional[str] = None,
   bar = runlog.Progress(sched.total_env_steps, enabled=progress)
   last_eval = None
   returns = None
+  done = start_chunk   # chunks finished: the state's chunk boundary
   for c in range(start_chunk, sched.num_chunks):
     if stop_after_chunks is not None and c >= stop_after_chunks:
+      break
+    if stop.requested:   # a SIGTERM/SIGINT came during the previous chunk (or before)
       break
     t_chunk = time.time()
     state, m = chunk_fn(state, experts)
@@ -621,8 +640,11 @@ def train(cfg: TrainConfig, *, seeds: int = 1, out_dir: Optional[str] = None,
       run.append_metrics(line)
       if sched.checkpoint_every_chunks and ((c + 1) % sched.checkpoint_every_chunks == 0 or final):
         run.checkpointer.save(c + 1, state, {"chunk": c + 1, "env_steps": env_steps})
+    done = c + 1
     bar.update(env_steps, line["steps_per_sec"], last_eval)
   bar.close()
+  if stop.requested and done < sched.num_chunks:
+    _stop_at_boundary(stop, run, state, done, sched)   # raises TrainingStopped
   if returns is None and start_chunk >= sched.num_chunks:
     # Resumed a finished run (e.g. killed while saving the policy): redo its final eval.
     keys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(eval_keys, sched.num_chunks)
@@ -639,6 +661,34 @@ def train(cfg: TrainConfig, *, seeds: int = 1, out_dir: Optional[str] = None,
     run.finish(result, init_time=init_time, compile_time=compile_time, expert=expert, obs_size=obs_size,
                action_size=action_size)
   return result
+
+
+def _stop_at_boundary(stop: preempt.StopOnSignal, run: Any, state: TrainState, done: int,
+                      sched: Schedule) -> None:
+  """Checkpoints chunk boundary `done` (if not saved yet), logs it, raises TrainingStopped.
+
+  Its metrics line is already written. With checkpoint_every=0 nothing is saved and the
+  message says that `--resume` starts over.
+  """
+  from swil_jax.runlog import resume_command
+  env_steps = int(np.asarray(sharding.to_host(state.env_steps)).reshape(-1)[0])
+  where = f"stopped by {stop.name} at chunk {done}/{sched.num_chunks} (env step {env_steps})"
+  saved = run is not None and sched.checkpoint_every_chunks > 0
+  if run is None:
+    msg = f"{where}; nothing was saved (no run directory)"
+  elif not saved:
+    msg = (f"{where}; checkpoint_every=0 keeps no checkpoints, so this progress is lost: "
+           f"`{resume_command(run.path)}` starts over")
+  else:
+    if done and done not in run.checkpointer.steps():
+      run.checkpointer.save(done, state, {"chunk": done, "env_steps": env_steps})
+    what = (f"checkpoint {run.checkpointer.directory}/{done}" if done else
+            "no chunk had finished, nothing to save")
+    msg = f"{where}: {what}; resume with: {resume_command(run.path)}"
+  if run is not None:
+    run.log_event({"stopped": stop.name, "chunk": done, "env_steps": env_steps,
+                   "checkpoint": done if saved and done else None})
+  raise preempt.TrainingStopped(msg, signum=stop.signum, chunk=done, progress_saved=saved)
 
 
 # ----------------------------------------------------------------------------- CLI
@@ -779,8 +829,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     validate(cfg, seeds=seeds)
   except ConfigError as e:
     parser.exit(2, f"error: {e}\n")
-  from swil_jax.checkpoint import CheckpointError
+  from swil_jax.checkpoint import CheckpointError, DiskFull
   from swil_jax.demos import DemoError
+  from swil_jax.runlog import resume_command
   try:
     result = train(cfg, seeds=seeds, out_dir=ns.out, resume=ns.resume,
                    progress=not ns.no_progress, wandb=ns.wandb)
@@ -789,6 +840,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
   except TrainingDiverged as e:
     print(f"error: {e}", file=sys.stderr)
     return 3
+  except DiskFull as e:   # exit codes: docs/cluster.md
+    started = ns.out and (Path(ns.out) / "config.json").exists()
+    print(f"error: {e}\nfree space, then " + (f"continue with: {resume_command(ns.out)}"
+                                               if started else "run the same command again"),
+          file=sys.stderr)
+    return 4
+  except preempt.TrainingStopped as e:
+    print(e, file=sys.stderr)
+    return e.exit_code
   summary = {"eval_return_mean_per_seed": result.eval_returns.mean(axis=1).tolist()}
   if result.normalized_return is not None:
     summary["normalized_return_per_seed"] = result.normalized_return.tolist()
