@@ -65,9 +65,9 @@ def _atomic_write(path: Path, text: str) -> None:
     raise
 
 
-def _append(path: Path, text: str) -> None:
+def _append(path: Path, text: str | bytes) -> None:
   """Appends `text` durably (fsync); on failure the file is cut back to its old size."""
-  data = text.encode()
+  data = text.encode() if isinstance(text, str) else text
   fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
   try:
     size = os.fstat(fd).st_size
@@ -85,35 +85,49 @@ def _append(path: Path, text: str) -> None:
 
 
 class _TensorBoard:
-  """TensorBoard scalars, written synchronously.
+  """TensorBoard scalars: one event file, appended synchronously, one line at a time.
 
   tensorboardX's SummaryWriter writes from a thread; on a full disk that thread dies and
   its bounded queue then blocks the training loop forever (seen on a 200 kB tmpfs). This
-  writes the same event files (tensorboardX's EventsWriter and protos) in the caller's
-  thread, so a failed write raises where it happens.
+  writes the same TFRecord event files (tensorboardX's protos and CRC) with `_append`, so
+  a line's events are written whole or not at all, in the caller's thread.
   """
 
   def __init__(self, logdir: Path, purge_step: Optional[int]):
-    from tensorboardX.event_file_writer import EventsWriter
+    import socket
+
     from tensorboardX.proto import event_pb2
     self._pb = event_pb2
     logdir.mkdir(parents=True, exist_ok=True)
-    self._writer = EventsWriter(str(logdir / "events"))   # + the file_version event
-    if purge_step is not None:   # TensorBoard hides older events from this step on
-      self._writer.write_event(event_pb2.Event(
-          wall_time=time.time(), step=purge_step,
-          session_log=event_pb2.SessionLog(status=event_pb2.SessionLog.START)))
-    self._writer.flush()
+    # tensorboardX's file name: events.out.tfevents.<unix seconds>.<host>
+    self.path = logdir / f"events.out.tfevents.{str(time.time())[:10]}.{socket.gethostname()}"
+    first = [event_pb2.Event(wall_time=time.time(), file_version="brain.Event:2")]
+    if purge_step is not None:   # TensorBoard hides older files' events from this step on
+      first.append(event_pb2.Event(wall_time=time.time(), step=purge_step,
+                                   session_log=event_pb2.SessionLog(
+                                       status=event_pb2.SessionLog.START)))
+    self._write(first)
+
+  def _write(self, events: list) -> None:
+    import struct
+
+    from tensorboardX.record_writer import masked_crc32c
+    out = bytearray()
+    for e in events:   # TFRecord: length, its masked CRC-32C, data, its masked CRC-32C
+      data = e.SerializeToString()
+      header = struct.pack("<Q", len(data))
+      out += header + struct.pack("<I", masked_crc32c(header)) + data
+      out += struct.pack("<I", masked_crc32c(data))
+    _append(self.path, bytes(out))
 
   def add_scalars(self, scalars: dict[str, float], step: int) -> None:
     from tensorboardX.summary import scalar
     now = time.time()
-    for k, v in scalars.items():
-      self._writer.write_event(self._pb.Event(wall_time=now, step=step, summary=scalar(k, v)))
-    self._writer.flush()
+    self._write([self._pb.Event(wall_time=now, step=step, summary=scalar(k, v))
+                 for k, v in scalars.items()])
 
   def close(self) -> None:
-    self._writer.close()
+    """Nothing to flush: every write is already on disk."""
 
 
 def _flatten(d: dict, prefix: str = "") -> dict:

@@ -842,12 +842,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     return 3
   except DiskFull as e:   # exit codes: docs/cluster.md
     started = ns.out and (Path(ns.out) / "config.json").exists()
-    print(f"error: {e}\nfree space, then " + (f"continue with: {resume_command(ns.out)}"
-                                               if started else "run the same command again"),
-          file=sys.stderr)
+    # One write, on a line of its own: orbax's threads may still print tracebacks.
+    sys.stderr.write(f"\nerror: {e}\nfree space, then " + (
+        f"continue with: {resume_command(ns.out)}\n" if started else
+        "run the same command again\n"))
     return 4
   except preempt.TrainingStopped as e:
-    print(e, file=sys.stderr)
+    sys.stderr.write(f"\n{e}\n")
     return e.exit_code
   summary = {"eval_return_mean_per_seed": result.eval_returns.mean(axis=1).tolist()}
   if result.normalized_return is not None:

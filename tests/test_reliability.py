@@ -648,3 +648,272 @@ def test_shard_envs_needs_num_envs_divisible_by_the_device_count():
   assert p.returncode == 2, p.stderr[-2000:]
   assert "error: shard_envs over 2 devices needs multiples of 2: num_envs (3) are not" in p.stderr
   assert time.time() - t < 60
+
+
+# ============================================================================ part 4: cluster
+# Preemption (SIGTERM / SIGINT) and a full disk (issue 16, docs/cluster.md).
+
+from swil_jax import preempt  # noqa: E402
+
+
+def test_stop_on_signal_records_the_first_signal_and_restores_the_handlers():
+  before = {s: signal.getsignal(s) for s in preempt.SIGNALS}
+  with preempt.StopOnSignal() as stop:
+    assert stop.active and not stop.requested
+    os.kill(os.getpid(), signal.SIGTERM)   # handled at the next bytecode of this thread
+    assert stop.signum == signal.SIGTERM and stop.name == "SIGTERM"
+    os.kill(os.getpid(), signal.SIGTERM)   # repeated SIGTERMs are ignored
+    assert stop.signum == signal.SIGTERM
+    with pytest.raises(KeyboardInterrupt):  # Ctrl-C after a stop request: stop at once
+      os.kill(os.getpid(), signal.SIGINT)
+      time.sleep(1)
+  assert {s: signal.getsignal(s) for s in preempt.SIGNALS} == before
+  with preempt.StopOnSignal() as stop:
+    os.kill(os.getpid(), signal.SIGINT)
+    assert stop.name == "SIGINT"
+  # Outside the main thread Python allows no handlers: the context does nothing.
+  import threading
+  seen = []
+  t = threading.Thread(target=lambda: seen.append(preempt.StopOnSignal().__enter__().active))
+  t.start()
+  t.join()
+  assert seen == [False]
+  e = preempt.TrainingStopped("m", signum=signal.SIGTERM, chunk=3, progress_saved=False)
+  assert e.exit_code == 128 + 15
+  assert preempt.TrainingStopped("m", signum=2, chunk=3, progress_saved=True).exit_code == 0
+
+
+def _wait_for_lines(run: Path, p: subprocess.Popen, n: int, timeout: float = 240) -> None:
+  """Blocks until metrics.jsonl has n complete lines (training is under way)."""
+  deadline = time.time() + timeout
+  path = run / "metrics.jsonl"
+  while not (path.exists() and path.read_text().count("\n") >= n):
+    assert p.poll() is None, f"run ended early: {p.stderr.read()[-3000:]}"
+    assert time.time() < deadline, "no metrics line in time"
+    time.sleep(0.005)
+
+
+def _config_file(cfg_file: Path, dest: Path, **changes) -> Path:
+  dest.write_text(json.dumps(dict(json.loads(cfg_file.read_text()), **changes)))
+  return dest
+
+
+def _events(run: Path) -> list[dict]:
+  return [json.loads(x) for x in (run / "events.jsonl").read_text().splitlines()]
+
+
+def test_sigterm_mid_chunk_checkpoints_that_boundary_and_resume_is_bitwise(cli, full_run,
+                                                                          tmp_path):
+  """Checkpoints every 4 chunks, SIGTERM right after chunk 2's metrics line (chunk 3 is then
+  in flight): exit 0 and an off-schedule checkpoint at the boundary where it stopped."""
+  full, cfg_file = full_run
+  cfg4 = _config_file(cfg_file, tmp_path / "every4.json", checkpoint_every=4 * CHUNK_STEPS)
+  part = tmp_path / "part"
+  p = cli.popen("--config", cfg4, "--out", part)
+  _wait_for_lines(part, p, 2)
+  p.send_signal(signal.SIGTERM)
+  err = p.communicate(timeout=240)[1]
+  assert p.returncode == 0, err[-3000:]
+  lines = _metrics(part)
+  stop = len(lines)   # 3 when the signal came mid-chunk 3 (seen), 2 if before it started
+  assert stop in (2, 3) and [m["chunk"] for m in lines] == list(range(1, stop + 1))
+  assert _finished_steps(part / "checkpoints") == [stop]   # not on the every-4 schedule
+  ck = part / "checkpoints"
+  assert err.splitlines()[-1] == (
+      f"stopped by SIGTERM at chunk {stop}/{NUM_CHUNKS} (env step {PREFILL + stop * CHUNK_STEPS}):"
+      f" checkpoint {ck}/{stop}; resume with: python -m swil_jax.train --out {part} --resume")
+  assert "SIGTERM received: stopping after the chunk in flight" in err
+  assert _events(part)[-1]["stopped"] == "SIGTERM" and _events(part)[-1]["checkpoint"] == stop
+  assert not (part / "summary.json").exists() and not (part / "policy").exists()
+
+  rc, _, err = cli.run("--resume", "--out", part)
+  assert rc == 0, err[-3000:]
+  _assert_same_as_full(part, full)
+  assert [e["resumed_from_chunk"] for e in _events(part) if "resumed" in e] == [stop]
+
+
+def test_sigint_without_checkpoints_says_the_progress_is_lost(cli, full_run, tmp_path):
+  """checkpoint_every=0: stop at the boundary, log it, exit 130 (128 + SIGINT) as a kill."""
+  _, cfg_file = full_run
+  cfg0 = _config_file(cfg_file, tmp_path / "none.json", checkpoint_every=0)
+  run = tmp_path / "run"
+  p = cli.popen("--config", cfg0, "--out", run)
+  _wait_for_lines(run, p, 1)
+  p.send_signal(signal.SIGINT)
+  err = p.communicate(timeout=240)[1]
+  assert p.returncode == 128 + signal.SIGINT, err[-3000:]
+  stop = len(_metrics(run))
+  assert err.splitlines()[-1] == (
+      f"stopped by SIGINT at chunk {stop}/{NUM_CHUNKS} (env step {PREFILL + stop * CHUNK_STEPS}); "
+      "checkpoint_every=0 keeps no checkpoints, so this progress is lost: "
+      f"`python -m swil_jax.train --out {run} --resume` starts over")
+  assert _finished_steps(run / "checkpoints") == []
+  assert _events(run)[-1] == dict(_events(run)[-1], stopped="SIGINT", chunk=stop, checkpoint=None)
+
+
+# ---------------------------------------------------------------------------- a full disk
+
+@pytest.fixture
+def small_disk(tmp_path):
+  """A real 4 MB tmpfs at tmp_path/disk (unmounted afterwards); skipped where mounting is
+  not permitted (it needs root or CAP_SYS_ADMIN)."""
+  d = tmp_path / "disk"
+  d.mkdir()
+  try:
+    p = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(d)],
+                       capture_output=True, text=True, timeout=30)
+  except (OSError, subprocess.TimeoutExpired) as e:
+    pytest.skip(f"cannot mount a size-limited tmpfs: {e}")
+  if p.returncode != 0:
+    pytest.skip(f"cannot mount a size-limited tmpfs (needs root or CAP_SYS_ADMIN): "
+                f"{p.stderr.strip() or p.returncode}")
+  yield d
+  subprocess.run(["umount", "-l", str(d)], capture_output=True, timeout=30)
+
+
+def _free(d: Path) -> int:
+  st = os.statvfs(d)
+  return st.f_bavail * st.f_frsize
+
+
+def _fill(disk: Path, leave: int = 0) -> Path:
+  """Writes a ballast file until only about `leave` bytes of `disk` are free."""
+  import errno
+  ballast = disk / "ballast"
+  fd = os.open(ballast, os.O_WRONLY | os.O_CREAT | os.O_APPEND)
+  try:
+    block = b"\1" * (1 << 16)
+    while (n := _free(disk) - leave) > 0:
+      os.write(fd, block[:n])
+  except OSError as e:
+    if e.errno != errno.ENOSPC:
+      raise
+  finally:
+    os.close(fd)
+  return ballast
+
+
+def test_is_disk_full_knows_the_errors_python_and_tensorstore_raise():
+  import errno
+  assert ckpt_lib.is_disk_full(OSError(errno.ENOSPC, "No space left on device"))
+  assert ckpt_lib.is_disk_full(OSError(errno.EDQUOT, "Disk quota exceeded"))   # a quota
+  # Measured on a tmpfs: what orbax's tensorstore raises (a ValueError, no errno).
+  assert ckpt_lib.is_disk_full(ValueError(
+      'RESOURCE_EXHAUSTED: Error writing "00000/0" in OCDBT database at local file "/x/": '
+      "Failed to write 572722 bytes to file 14: No space left on device [os_error_code='28']"))
+  try:
+    try:
+      raise OSError(errno.ENOSPC, "full")
+    except OSError as inner:
+      raise RuntimeError("wrapped") from inner
+  except RuntimeError as outer:
+    assert ckpt_lib.is_disk_full(outer)
+  assert not ckpt_lib.is_disk_full(OSError(errno.EACCES, "Permission denied"))
+  assert not ckpt_lib.is_disk_full(ValueError("DATA_LOSS: something else"))
+  assert ckpt_lib.state_bytes(_state()) == 1000 * 4 + 12 * 4 + 4 + 3 + 2 * 2 * 4
+
+
+def test_checkpoint_save_on_a_full_disk_keeps_the_previous_and_frees_the_partial(small_disk):
+  d = small_disk / "ck"
+  c = ckpt_lib.Checkpointer(str(d), keep=3)
+  c.save(1, _state(1.0), {"chunk": 1})
+  big = {"x": np.random.default_rng(0).random(300_000).astype(np.float32)}   # 1.2 MB
+  ballast = _fill(small_disk, leave=500_000)
+  free_before = _free(small_disk)
+  with pytest.raises(ckpt_lib.DiskFull) as e:
+    c.save(2, big, {"chunk": 2})
+  msg = str(e.value)
+  assert msg.startswith(f"no space left on device while saving checkpoint 2 to {d}: a checkpoint "
+                        "of this run takes up to 1.2 MB (1 arrays; orbax compresses them)")
+  assert "keep_checkpoints=3 up to 4 checkpoints exist while one is saved (4.8 MB)" in msg
+  assert "the previous checkpoints (1) are intact" in msg
+  assert os.listdir(d) == ["1"] and _free(small_disk) == free_before   # the partial is gone
+  step, state, meta = ckpt_lib.Checkpointer(str(d)).restore_latest(_state())
+  assert step == 1 and meta == {"chunk": 1}
+  _assert_same(state, _state(1.0))
+  ballast.unlink()   # space freed: the same step saves and restores
+  c.save(2, big, {"chunk": 2})
+  assert c.steps() == [1, 2]
+  np.testing.assert_array_equal(c.restore(2, big)[0]["x"], big["x"])
+
+
+def test_run_dir_writes_on_a_full_disk_raise_and_leave_the_files_as_they_were(small_disk):
+  """metrics, events, TensorBoard and the policy: DiskFull, nothing half-written, no hang
+  (tensorboardX's own writer thread died here and blocked the next write forever)."""
+  from types import SimpleNamespace
+  from swil_jax.config import TrainConfig
+  run = runlog.RunDir(str(small_disk / "run"), cfg=TrainConfig(), seeds=1, resume=False)
+  run.state_bytes = 123_000_000
+  run.append_metrics({"chunk": 1, "env_steps": 100, "q_loss": 1.0})
+  run.log_event({"resumed": False})
+  before = {p: p.read_bytes() for p in run.path.rglob("*") if p.is_file()}
+  ballast = _fill(small_disk)
+  for write, what, path in [
+      (lambda: run.append_metrics({"chunk": 2, "env_steps": 200, "q_loss": 2.0, "pad": "x" * 9000}),
+       "the metrics line of chunk 2", run.metrics_path),
+      (lambda: run.log_event({"pad": "x" * 9000}), "an event", run.path / "events.jsonl"),
+  ]:
+    with pytest.raises(ckpt_lib.DiskFull) as e:
+      write()
+    assert str(e.value).startswith(f"no space left on device while writing {what} to {path} (")
+    assert ("one checkpoint of this run takes up to 123.0 MB (keep_checkpoints=3: up to 492.0 MB"
+            " while one is saved); the files already written are intact") in str(e.value)
+  with pytest.raises(OSError, match="No space left"):   # raised, not a hang; append_metrics
+    run._tb.add_scalars({f"s{i}": float(i) for i in range(2000)}, 300)   # makes it DiskFull
+  assert {p: p.read_bytes() for p in run.path.rglob("*") if p.is_file()} == before
+  # The policy (written last, when training ends): DiskFull and no policy/ left behind.
+  weights = np.random.default_rng(0).random(100_000, np.float32)   # ones would compress to ~0
+  result = SimpleNamespace(policy_params={"w": weights},
+                           metrics=[{"env_steps": 100, "chunk_seconds": 1.0}],
+                           eval_returns=np.ones((1, 2)), normalized_return=None)
+  expert = SimpleNamespace(return_mean=None, directory=None)
+  kw = dict(init_time=0.0, compile_time=0.0, expert=expert, obs_size=4, action_size=1)
+  ballast.unlink()
+  ballast = _fill(small_disk, leave=100_000)
+  with pytest.raises(ckpt_lib.DiskFull, match=f"while writing the policy to {run.path / 'policy'}"
+                                              r" \(0.4 MB\)"):
+    run.finish(result, **kw)
+  assert sorted(p.name for p in run.path.iterdir()) == ["checkpoints", "config.json",
+                                                        "events.jsonl", "metrics.jsonl", "tb"]
+  ballast.unlink()
+  run.finish(result, **kw)
+  assert (run.path / "summary.json").exists() and (run.path / "policy").is_dir()
+
+
+def test_checkpoint_on_a_full_disk_stops_the_run_and_resume_finishes_it(cli, full_run,
+                                                                       small_disk):
+  """A real 4 MB tmpfs: once checkpoint 4 is on disk, a ballast file leaves 100 kB, less
+  than a checkpoint (~240 kB here), so the save of checkpoint 8 fails. Exit 4, a message
+  with the directory and sizes, chunks 1-8 logged, checkpoint 4 intact; with the ballast
+  removed `--resume` restores 4 and ends equal to the uninterrupted run."""
+  full, cfg_file = full_run
+  cfg4 = _config_file(cfg_file, small_disk.parent / "every4.json",
+                      checkpoint_every=4 * CHUNK_STEPS)
+  run = small_disk / "run"
+  p = cli.popen("--config", cfg4, "--out", run)
+  deadline = time.time() + 240
+  while 4 not in _finished_steps(run / "checkpoints"):
+    assert p.poll() is None and time.time() < deadline, p.stderr.read()[-3000:]
+    time.sleep(0.005)
+  ballast = _fill(small_disk, leave=100_000)
+  err = p.communicate(timeout=240)[1]
+  assert p.returncode == 4, err[-3000:]
+  ck = run / "checkpoints"
+  # orbax's threads print tracebacks of the failed writes around it (seen: ~60 of them).
+  lines = err.splitlines()
+  at = [i for i, x in enumerate(lines) if x.startswith("error: ")]
+  assert len(at) == 1 and lines[at[0]].startswith(
+      f"error: no space left on device while saving checkpoint 8 to {ck}: a checkpoint of this "
+      "run takes up to "), err[-3000:]
+  assert " MB (" in lines[at[0]] and "the previous checkpoints (4) are intact" in lines[at[0]]
+  assert lines[at[0] + 1] == ("free space, then continue with: "
+                              f"python -m swil_jax.train --out {run} --resume")
+  assert sorted(os.listdir(ck)) == ["4"]   # no half-written step left
+  assert [m["chunk"] for m in _metrics(run)] == list(range(1, 9))
+  assert _untimed(_metrics(run)) == _untimed(_metrics(full)[:8])
+
+  ballast.unlink()
+  rc, _, err = cli.run("--resume", "--out", run)
+  assert rc == 0, err[-3000:]
+  _assert_same_as_full(run, full)
+  assert [e["resumed_from_chunk"] for e in _events(run) if "resumed" in e] == [4]
