@@ -44,17 +44,19 @@ class TrainingStopped(RuntimeError):
 class StopOnSignal:
   """Context manager: while inside, SIGTERM/SIGINT set `signum` instead of killing.
 
-  Handlers are installed only in the main thread (Python allows no other); elsewhere
-  the context does nothing and `active` is False. The previous handlers come back on exit.
+  Handlers are installed only in the main thread (Python allows no other) and when
+  `enabled`; otherwise the context does nothing and `active` is False. The previous
+  handlers come back on exit.
   """
 
-  def __init__(self, signals: Sequence[int] = SIGNALS):
+  def __init__(self, signals: Sequence[int] = SIGNALS, *, enabled: bool = True):
     self.signals = tuple(signals)
+    self.enabled = enabled
     self.signum: Optional[int] = None
     self._previous: dict[int, object] = {}
 
   def __enter__(self) -> "StopOnSignal":
-    if threading.current_thread() is threading.main_thread():
+    if self.enabled and threading.current_thread() is threading.main_thread():
       for s in self.signals:
         self._previous[s] = signal.signal(s, self._handle)
     return self

@@ -518,18 +518,22 @@ def train(cfg: TrainConfig, *, seeds: int = 1, out_dir: Optional[str] = None,
     TrainResult with final state, per-seed policy params, metrics and final eval.
   Raises:
     preempt.TrainingStopped: a SIGTERM or SIGINT came (handled while this runs, in the
-      main thread): the chunk in flight was finished, logged and checkpointed (unless
-      checkpoint_every=0); `resume=True` continues exactly (docs/cluster.md).
+      main thread of a one-process run): the chunk in flight was finished, logged and
+      checkpointed (unless checkpoint_every=0); `resume=True` continues exactly
+      (docs/cluster.md).
     checkpoint.DiskFull: a write to out_dir met a full disk; what was written is intact.
   """
-  with preempt.StopOnSignal() as stop:
-    return _train(cfg, seeds=seeds, out_dir=out_dir, resume=resume, progress=progress,
-                  stop_after_chunks=stop_after_chunks, wandb=wandb, devices=devices, stop=stop)
+  # Multi-process runs keep the default handlers: processes that saw the signal at different
+  # chunk boundaries would wait on each other's collectives (and they have no --out).
+  with preempt.StopOnSignal(enabled=jax.process_count() == 1) as stop:
+    return _train_impl(cfg, seeds=seeds, out_dir=out_dir, resume=resume, progress=progress,
+                       stop_after_chunks=stop_after_chunks, wandb=wandb, devices=devices,
+                       stop=stop)
 
 
-def _train(cfg: TrainConfig, *, seeds: int, out_dir: Optional[str], resume: bool, progress: bool,
-           stop_after_chunks: Optional[int], wandb: bool, devices: Optional[Sequence[Any]],
-           stop: preempt.StopOnSignal) -> TrainResult:
+def _train_impl(cfg: TrainConfig, *, seeds: int, out_dir: Optional[str], resume: bool,
+                progress: bool, stop_after_chunks: Optional[int], wandb: bool,
+                devices: Optional[Sequence[Any]], stop: preempt.StopOnSignal) -> TrainResult:
   from swil_jax import runlog
   validate(cfg, seeds=seeds, devices=devices)
   if out_dir:

@@ -678,6 +678,8 @@ def test_stop_on_signal_records_the_first_signal_and_restores_the_handlers():
   t.start()
   t.join()
   assert seen == [False]
+  with preempt.StopOnSignal(enabled=False) as stop:   # multi-process runs
+    assert not stop.active and signal.getsignal(signal.SIGTERM) == before[signal.SIGTERM]
   e = preempt.TrainingStopped("m", signum=signal.SIGTERM, chunk=3, progress_saved=False)
   assert e.exit_code == 128 + 15
   assert preempt.TrainingStopped("m", signum=2, chunk=3, progress_saved=True).exit_code == 0
