@@ -266,10 +266,30 @@ def cli(tmp_path_factory):
                          timeout=timeout, env=env)
       return p.returncode, p.stdout, p.stderr
 
-    def popen(self, *args):
-      return subprocess.Popen(cmd + [str(a) for a in args], stdout=subprocess.DEVNULL,
+    def popen(self, *args, marked: bool = False):
+      """marked: the CLI through _MARKED, which prints "chunk N starting" to stdout."""
+      head = [sys.executable, "-c", _MARKED, "--no-progress"] if marked else cmd
+      return subprocess.Popen(head + [str(a) for a in args],
+                              stdout=subprocess.PIPE if marked else subprocess.DEVNULL,
                               stderr=subprocess.PIPE, text=True, env=env)
   return Cli()
+
+
+# The CLI, with a line on stdout right before each compiled chunk is called (train()'s loop
+# calls the chunk's jax.stages.Compiled; init and evaluate are plain jit calls): a signal
+# sent once "chunk N starting" is read arrives while chunk N is in flight.
+_MARKED = """
+import sys
+import jax.stages
+from swil_jax import train
+call, n = jax.stages.Compiled.__call__, [0]
+def marked(self, *args, **kwargs):
+  n[0] += 1
+  print(f"chunk {n[0]} starting", flush=True)
+  return call(self, *args, **kwargs)
+jax.stages.Compiled.__call__ = marked
+sys.exit(train.main(sys.argv[1:]))
+"""
 
 
 @pytest.fixture(scope="module")
@@ -685,14 +705,12 @@ def test_stop_on_signal_records_the_first_signal_and_restores_the_handlers():
   assert preempt.TrainingStopped("m", signum=2, chunk=3, progress_saved=True).exit_code == 0
 
 
-def _wait_for_lines(run: Path, p: subprocess.Popen, n: int, timeout: float = 240) -> None:
-  """Blocks until metrics.jsonl has n complete lines (training is under way)."""
-  deadline = time.time() + timeout
-  path = run / "metrics.jsonl"
-  while not (path.exists() and path.read_text().count("\n") >= n):
-    assert p.poll() is None, f"run ended early: {p.stderr.read()[-3000:]}"
-    assert time.time() < deadline, "no metrics line in time"
-    time.sleep(0.005)
+def _wait_for_chunk(p: subprocess.Popen, chunk: int) -> None:
+  """Reads the marked CLI's stdout until chunk `chunk` (1-based, of this process) starts."""
+  for line in p.stdout:
+    if line.strip() == f"chunk {chunk} starting":
+      return
+  raise AssertionError(f"run ended before chunk {chunk}: {p.stderr.read()[-3000:]}")
 
 
 def _config_file(cfg_file: Path, dest: Path, **changes) -> Path:
@@ -706,19 +724,18 @@ def _events(run: Path) -> list[dict]:
 
 def test_sigterm_mid_chunk_checkpoints_that_boundary_and_resume_is_bitwise(cli, full_run,
                                                                           tmp_path):
-  """Checkpoints every 4 chunks, SIGTERM right after chunk 2's metrics line (chunk 3 is then
-  in flight): exit 0 and an off-schedule checkpoint at the boundary where it stopped."""
+  """Checkpoints every 4 chunks, SIGTERM while chunk 3 runs: chunk 3 is finished and logged,
+  an off-schedule checkpoint 3 is written, exit 0; the resumed run is the uninterrupted one."""
   full, cfg_file = full_run
   cfg4 = _config_file(cfg_file, tmp_path / "every4.json", checkpoint_every=4 * CHUNK_STEPS)
   part = tmp_path / "part"
-  p = cli.popen("--config", cfg4, "--out", part)
-  _wait_for_lines(part, p, 2)
+  p = cli.popen("--config", cfg4, "--out", part, marked=True)
+  _wait_for_chunk(p, 3)
   p.send_signal(signal.SIGTERM)
   err = p.communicate(timeout=240)[1]
   assert p.returncode == 0, err[-3000:]
-  lines = _metrics(part)
-  stop = len(lines)   # 3 when the signal came mid-chunk 3 (seen), 2 if before it started
-  assert stop in (2, 3) and [m["chunk"] for m in lines] == list(range(1, stop + 1))
+  stop = 3
+  assert [m["chunk"] for m in _metrics(part)] == [1, 2, 3]
   assert _finished_steps(part / "checkpoints") == [stop]   # not on the every-4 schedule
   ck = part / "checkpoints"
   assert err.splitlines()[-1] == (
@@ -739,12 +756,13 @@ def test_sigint_without_checkpoints_says_the_progress_is_lost(cli, full_run, tmp
   _, cfg_file = full_run
   cfg0 = _config_file(cfg_file, tmp_path / "none.json", checkpoint_every=0)
   run = tmp_path / "run"
-  p = cli.popen("--config", cfg0, "--out", run)
-  _wait_for_lines(run, p, 1)
+  p = cli.popen("--config", cfg0, "--out", run, marked=True)
+  _wait_for_chunk(p, 2)
   p.send_signal(signal.SIGINT)
   err = p.communicate(timeout=240)[1]
   assert p.returncode == 128 + signal.SIGINT, err[-3000:]
-  stop = len(_metrics(run))
+  stop = 2
+  assert [m["chunk"] for m in _metrics(run)] == [1, 2]
   assert err.splitlines()[-1] == (
       f"stopped by SIGINT at chunk {stop}/{NUM_CHUNKS} (env step {PREFILL + stop * CHUNK_STEPS}); "
       "checkpoint_every=0 keeps no checkpoints, so this progress is lost: "
