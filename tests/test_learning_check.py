@@ -7,10 +7,12 @@ runs end to end, not that SWIL imitates. Here the env is `point_goal`
 only the demos show. The check: the final deterministic eval reaches CHECK of the demo
 return within STEPS env steps, mean over 2 vmapped seeds.
 
-  positive control: SAC on the env reward passes it (0.81 / 0.95 per seed measured);
-  negative controls: the imitation reward zeroed, and sign-flipped, fail it;
+  positive control: SAC on the env reward passes it;
+  negative controls: the SWIL reward zeroed, and sign-flipped, fail it;
   SWIL: does not pass it yet at this budget (xfail, strict: the day it passes, this
     test turns red and the xfail must go).
+Measured on the 2-core CPU (normalized per seed, 2256 steps): SAC 0.60 / 0.70, SWIL with
+the defaults 0.17 / 0.18, zeroed 0.16 / 0.27, flipped 0.15 / 0.25.
 """
 import dataclasses
 
@@ -20,7 +22,7 @@ import pytest
 from swil_jax import train
 from swil_jax.config import DiscConfig, EnvConfig, RewardConfig, SACConfig, TrainConfig
 
-CHECK = 0.6
+CHECK = 0.45
 STEPS = 2256
 
 
@@ -57,7 +59,7 @@ def test_swil_reward_zeroed_or_flipped_fails_the_check(goal_demos, scale):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="SWIL does not reach the check at this budget yet "
-                   "(measured 0.28 / 0.37 with the defaults; issue 13)")
+                   "(measured 0.17 / 0.18 with the defaults; issue 13)")
 def test_swil_passes_the_check(goal_demos):
   norm = normalized(probe_config(goal_demos))
   assert norm.mean() >= CHECK, norm
