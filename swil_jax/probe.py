@@ -14,7 +14,6 @@ Observation [x] (O = 1), action [a] (A = 1). Pure jax.numpy: ~10^6 steps/s on a 
 """
 import jax
 import jax.numpy as jnp
-import numpy as np
 from brax import envs as brax_envs
 from brax.envs.base import Env, State
 
@@ -65,19 +64,6 @@ def goal_controller(obs: jax.Array) -> jax.Array:
 
 
 def goal_rollout(episodes: int, length: int, *, seed: int = 0) -> Transition:
-  """Full episodes of `goal_controller`: Transition of [E, T, ...] float32 numpy arrays,
-  truncation 1 at each episode's last step."""
-  env = PointGoal()
-  state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(seed), episodes))
-
-  def body(s, _):
-    a = goal_controller(s.obs)
-    ns = jax.vmap(env.step)(s, a)
-    return ns, Transition(observation=s.obs, action=a, reward=ns.reward,
-                          next_observation=ns.obs, termination=ns.done,
-                          truncation=jnp.zeros_like(ns.done))
-
-  _, t = jax.jit(lambda s: jax.lax.scan(body, s, None, length=length))(state)
-  t = jax.tree.map(lambda x: np.array(jnp.swapaxes(x, 0, 1), np.float32), t)
-  t.truncation[:, -1] = 1.0
-  return t
+  """Full episodes of `goal_controller` (see `scripted.controller_rollout`)."""
+  from swil_jax.scripted import controller_rollout
+  return controller_rollout(PointGoal(), goal_controller, episodes, length, seed=seed)

@@ -27,16 +27,15 @@ def pendulum_controller(obs: jax.Array, target_x: float = 0.0) -> jax.Array:
   return jnp.clip(u, -1.0, 1.0)
 
 
-def pendulum_rollout(episodes: int, length: int, *, backend: str = "positional",
-                     seed: int = 0, target_x: float = 0.0) -> Transition:
-  """Full episodes of the controller: Transition of [E, T, ...] float32 numpy arrays,
-  truncation 1 at each episode's last step. Raises RuntimeError if an episode falls."""
-  from brax import envs
-  env = envs.get_environment("inverted_pendulum", backend=backend)
+def controller_rollout(env, controller, episodes: int, length: int, *,
+                       seed: int = 0) -> Transition:
+  """Full episodes of `controller` (obs [E, O] -> action [E, A]) in a Brax `env`:
+  Transition of [E, T, ...] float32 numpy arrays, truncation 1 at each episode's last
+  step. Raises RuntimeError if an episode terminates (not a demonstration)."""
   state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(seed), episodes))
 
   def body(s, _):
-    a = pendulum_controller(s.obs, target_x)
+    a = controller(s.obs)
     ns = jax.vmap(env.step)(s, a)
     return ns, Transition(observation=s.obs, action=a, reward=ns.reward,
                           next_observation=ns.obs, termination=ns.done,
@@ -48,3 +47,12 @@ def pendulum_rollout(episodes: int, length: int, *, backend: str = "positional",
     raise RuntimeError("the scripted controller fell: not a demonstration")
   t.truncation[:, -1] = 1.0
   return t
+
+
+def pendulum_rollout(episodes: int, length: int, *, backend: str = "positional",
+                     seed: int = 0, target_x: float = 0.0) -> Transition:
+  """Full episodes of `pendulum_controller` (see `controller_rollout`)."""
+  from brax import envs
+  env = envs.get_environment("inverted_pendulum", backend=backend)
+  return controller_rollout(env, lambda obs: pendulum_controller(obs, target_x), episodes,
+                            length, seed=seed)

@@ -19,6 +19,17 @@ def rollout_scripted(num_episodes: int, episode_length: int, seed: int = 0):
   return pendulum_rollout(num_episodes, episode_length, seed=seed)
 
 
+@pytest.fixture
+def x64():
+  """float64 for one test (or a module, through an autouse wrapper); restored after."""
+  previous = jax.config.jax_enable_x64
+  jax.config.update("jax_enable_x64", True)
+  try:
+    yield
+  finally:
+    jax.config.update("jax_enable_x64", previous)
+
+
 @pytest.fixture(scope="session")
 def pendulum_demos(tmp_path_factory) -> str:
   """A demo directory of 4 scripted inverted_pendulum episodes of 200 steps."""

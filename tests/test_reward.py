@@ -21,14 +21,9 @@ MATCH = jax.jit(R.match_expert_atoms, static_argnums=1)
 
 
 @pytest.fixture(autouse=True)
-def x64():
-  """float64 for this module only; the previous setting is restored after."""
-  previous = jax.config.jax_enable_x64
-  jax.config.update("jax_enable_x64", True)
-  try:
-    yield
-  finally:
-    jax.config.update("jax_enable_x64", previous)
+def _module_x64(x64):
+  """float64 for this module only (conftest's x64); the previous setting is restored after."""
+  yield
 
 
 # ----------------------------------------------------------------------------

@@ -26,16 +26,6 @@ REPLACE = jax.jit(R.replace_atoms, static_argnames=(
     "per_slice", "sequential", "normalize", "scale", "method", "rule"))
 
 
-@pytest.fixture
-def x64():
-  previous = jax.config.jax_enable_x64
-  jax.config.update("jax_enable_x64", True)
-  try:
-    yield
-  finally:
-    jax.config.update("jax_enable_x64", previous)
-
-
 # ----------------------------------------------------------------------------- reward.rule
 
 def np_replace_right(atoms, x):
