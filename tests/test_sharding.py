@@ -150,6 +150,7 @@ out(mesh=[list(mesh.axis_names), mesh.size],
 """
 
 
+@pytest.mark.slow  # 95 s on the 2-core CPU; CI keeps the 4-device seed-sharding check
 def test_env_sharding_on_one_device_is_the_plain_program_bitwise():
   r = _run(ONE_DEVICE_BODY, x64=False)
   assert r["mesh"] == [["envs"], 1]
@@ -242,6 +243,7 @@ out(**result, placed_shardings=same_shardings,
 """
 
 
+@pytest.mark.slow  # 123 s on the 2-core CPU; CI keeps the 4-device seed-sharding check
 def test_env_sharding_on_four_devices_equals_vmapped_emulation(pendulum_demos):
   """SWIL (disc updates, replace_atoms) with 4 envs over 4 devices, 2 seeds."""
   r = _run(FOUR_DEVICE_BODY.replace("DEMOS", repr(pendulum_demos)), x64=True)
