@@ -324,3 +324,32 @@ def test_transport_form_hand_computed(x64):
   np.testing.assert_allclose(got, np.array([-0.16, -0.36, -16.0]) / 3, rtol=1e-12)
   with pytest.raises(ValueError, match="form must be one of"):
     R.atom_replacement_reward(policy, expert, x, form="w1")
+
+
+@pytest.mark.parametrize("over, message", [
+    ({"reward": {"rule": "left"}}, "unknown reward.rule 'left'; valid: nearest, right"),
+    ({"reward": {"atom_weight": "2/n"}}, "unknown reward.atom_weight '2/n'"),
+    ({"reward": {"form": "w1"}}, "unknown reward.form 'w1'"),
+    ({"disc": {"expert_label": 2}}, "disc.expert_label must be 0 or 1"),
+    ({"sac": {"policy_delay": 0}}, "sac.policy_delay must be a positive integer"),
+    ({"sac": {"alpha_lr": -1.0}}, "sac.alpha_lr must be a positive number"),
+    ({"reward": {"absorbing": True}, "sac": {"discount": 1.0}}, "reward.absorbing needs"),
+])
+def test_bad_option_values_are_refused_before_compiling(over, message):
+  from swil_jax import train
+  with pytest.raises(train.ConfigError, match=message.replace("(", r"\(")):
+    train.validate(train.config_from_dict(over))
+
+
+def test_authors_preset_and_alpha_lr_none_from_json():
+  from swil_jax import train
+  cfg = train.config_from_dict(train.PRESETS["authors"])
+  assert (cfg.disc.loss, cfg.disc.expert_label, cfg.disc.bounded, cfg.disc.num_slices) == (
+      "bce", 0, True, 1)
+  assert (cfg.reward.rule, cfg.reward.atom_weight, cfg.reward.relabel,
+          cfg.reward.standardize) == ("right", "1/n", False, False)
+  assert cfg.sac.alpha_lr is None and cfg.sac.policy_delay == 2 and cfg.utd_ratio == 1.0
+  # a stored config.json round-trips None
+  import json, dataclasses as dc
+  again = train.config_from_dict(json.loads(json.dumps(dc.asdict(cfg))))
+  assert again == cfg
