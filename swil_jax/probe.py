@@ -14,6 +14,7 @@ Observation [x] (O = 1), action [a] (A = 1). Pure jax.numpy: ~10^6 steps/s on a 
 """
 import jax
 import jax.numpy as jnp
+import numpy as np
 from brax import envs as brax_envs
 from brax.envs.base import Env, State
 
@@ -67,3 +68,29 @@ def goal_rollout(episodes: int, length: int, *, seed: int = 0) -> Transition:
   """Full episodes of `goal_controller` (see `scripted.controller_rollout`)."""
   from swil_jax.scripted import controller_rollout
   return controller_rollout(PointGoal(), goal_controller, episodes, length, seed=seed)
+
+
+def check_config(demos: str, **kw):
+  """The learning check's TrainConfig on point_goal (tests/test_learning_check.py and
+  experiments/probe_check.py): 4 demos, 4 envs, 2256 env steps, batch 64, 64 atoms."""
+  import dataclasses
+  from swil_jax.config import DiscConfig, EnvConfig, RewardConfig, SACConfig, TrainConfig
+  base = TrainConfig(
+      env=EnvConfig(name=NAME, backend="positional", episode_length=50),
+      algo="swil", demos=demos, num_demos=4, num_envs=4, total_steps=2256,
+      learning_starts=256, log_every=500, eval_every=500, checkpoint_every=0,
+      eval_episodes=8, buffer_size=10_000, sac=SACConfig(batch_size=64),
+      disc=DiscConfig(batch_size=64), reward=RewardConfig(num_atoms=64))
+  return dataclasses.replace(base, **kw)
+
+
+def save_goal_demos(path: str, episodes: int = 4, length: int = 50) -> str:
+  """Writes `episodes` scripted point_goal demos of `length` steps to `path`."""
+  import jax
+  from swil_jax import demos as demos_lib
+  traj = goal_rollout(episodes, length)
+  flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), traj)
+  ids = np.repeat(np.arange(episodes, dtype=np.int32), length)
+  demos_lib.save_demos(path, flat, ids, {"env": NAME, "backend": "none",
+                                         "produced_by": "swil_jax.probe.goal_controller"})
+  return str(path)

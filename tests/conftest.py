@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from swil_jax import demos as demos_lib
-from swil_jax.probe import goal_rollout
+from swil_jax.probe import save_goal_demos
 from swil_jax.scripted import pendulum_rollout
 
 PENDULUM_EPISODE = 200
@@ -45,10 +45,4 @@ def pendulum_demos(tmp_path_factory) -> str:
 @pytest.fixture(scope="session")
 def goal_demos(tmp_path_factory) -> str:
   """A demo directory of 4 scripted point_goal episodes of 50 steps (swil_jax/probe.py)."""
-  traj = goal_rollout(4, 50)
-  flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), traj)
-  ids = np.repeat(np.arange(4, dtype=np.int32), 50)
-  path = tmp_path_factory.mktemp("demos") / "point_goal"
-  demos_lib.save_demos(path, flat, ids, {"env": "point_goal", "backend": "none",
-                                         "produced_by": "tests/conftest.py goal_controller"})
-  return str(path)
+  return save_goal_demos(tmp_path_factory.mktemp("demos") / "point_goal")

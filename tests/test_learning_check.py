@@ -5,7 +5,7 @@ flipped (SAC's entropy bonus alone balances the pole), so they show that the tra
 runs end to end, not that SWIL imitates. Here the env is `point_goal`
 (swil_jax/probe.py): a point on a rail whose env reward is high only near a target that
 only the demos show. The check: the final deterministic eval reaches CHECK of the demo
-return within STEPS env steps, mean over 2 vmapped seeds.
+return within 2256 env steps, mean over 2 vmapped seeds.
 
   positive control: SAC on the env reward passes it;
   negative controls: the SWIL reward zeroed, and sign-flipped, fail it;
@@ -19,21 +19,14 @@ import dataclasses
 import numpy as np
 import pytest
 
-from swil_jax import train
-from swil_jax.config import DiscConfig, EnvConfig, RewardConfig, SACConfig, TrainConfig
+from swil_jax import probe, train
+from swil_jax.config import TrainConfig
 
 CHECK = 0.45
-STEPS = 2256
 
 
 def probe_config(demos: str, **kw) -> TrainConfig:
-  base = TrainConfig(
-      env=EnvConfig(name="point_goal", backend="positional", episode_length=50),
-      algo="swil", demos=demos, num_demos=4, num_envs=4, total_steps=STEPS,
-      learning_starts=256, log_every=500, eval_every=500, checkpoint_every=0,
-      eval_episodes=8, buffer_size=10_000, sac=SACConfig(batch_size=64),
-      disc=DiscConfig(batch_size=64), reward=RewardConfig(num_atoms=64))
-  return dataclasses.replace(base, **kw)
+  return probe.check_config(demos, **kw)
 
 
 def normalized(cfg: TrainConfig) -> np.ndarray:

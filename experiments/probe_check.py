@@ -1,0 +1,53 @@
+"""The point_goal learning check (tests/test_learning_check.py) as a benchmark with JSON.
+
+  python experiments/probe_check.py
+
+Arms, same 2 seeds, `swil_jax.probe.check_config` (2256 env steps): "sac" (ground-truth
+reward: the positive control), "swil" (the defaults), "zero" (SWIL reward x 0) and
+"flipped" (x -1). Writes experiments/results/probe_check_point_goal_<platform>.json with
+the final normalized return per seed (eval / demo return) and whether each arm reaches
+the check's 0.45.
+"""
+import dataclasses
+import json
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import jax  # noqa: E402
+
+from swil_jax import probe, train  # noqa: E402
+from common import git_commit  # noqa: E402
+
+CHECK = 0.45
+ARMS = {"sac": ("sac", 1.0), "swil": ("swil", 1.0), "zero": ("swil", 0.0),
+        "flipped": ("swil", -1.0)}
+
+
+def main() -> None:
+  demos = probe.save_goal_demos(Path(tempfile.mkdtemp()) / "point_goal")
+  out = {"env": probe.NAME, "check": CHECK, "seeds": 2, "arms": {},
+         "device": jax.devices()[0].device_kind, "platform": jax.devices()[0].platform,
+         "versions": {"python": platform.python_version(), "jax": jax.__version__},
+         "commit": git_commit(), "command": " ".join(sys.argv)}
+  for arm, (algo, scale) in ARMS.items():
+    cfg = probe.check_config(demos, algo=algo)
+    cfg = dataclasses.replace(cfg, reward=dataclasses.replace(cfg.reward, scale=scale))
+    t0 = time.time()
+    r = train.train(cfg, seeds=2)
+    norm = r.normalized_return.tolist()
+    out["arms"][arm] = {"normalized_per_seed": norm, "normalized_mean": sum(norm) / 2,
+                        "passes": sum(norm) / 2 >= CHECK, "wall_seconds": time.time() - t0}
+    print(arm, norm, flush=True)
+  out["config"] = dataclasses.asdict(probe.check_config(demos))
+  path = Path(__file__).resolve().parent / "results" / f"probe_check_{probe.NAME}_{out['platform']}.json"
+  path.write_text(json.dumps(out, indent=2))
+  print(path)
+
+
+if __name__ == "__main__":
+  main()
