@@ -59,6 +59,20 @@ VARIANTS = {
                                              "scale": 200.0}},
     "authors-transport-absorbing": {"reward": {"rule": "nearest", "atom_weight": "unit",
                                                "form": "transport", "absorbing": True}},
+    # The smooth transport reward -(x - e_rank(x))^2 on standardized, unbounded slices, with
+    # the sign of terminations handled by a survival offset (r in ~[0, 4] near the expert)
+    # or by DAC's absorbing states.
+    "authors-transport-std-offset4": {"disc": {"bounded": False},
+                                      "reward": {"form": "transport", "standardize": True,
+                                                 "atom_weight": "unit", "offset": 4.0}},
+    "authors-transport-std-absorbing": {"disc": {"bounded": False},
+                                        "reward": {"form": "transport", "standardize": True,
+                                                   "atom_weight": "unit", "absorbing": True}},
+    # References, not SWIL (only the "swil" arm means anything for them): SAC on the
+    # ground-truth env reward (what this budget allows at best), and the DAC baseline.
+    "sac-env-reward": {"_from": "cpu", "algo": "sac",
+                       "sac": {"alpha_lr": None, "policy_delay": 2}},
+    "dac": {"_from": "cpu", "algo": "dac"},
     # The defaults before issue 13 (max-SW loss, 10 unbounded slices, nearest rule, unit
     # weights, standardized, relabelled per batch, alpha lr 3e-4, no policy delay).
     "old-defaults": None,
@@ -72,12 +86,15 @@ def variant_config(env: str, variant: str, arm: str, a: argparse.Namespace):
   base = {"env": {"name": env, "backend": a.backend}, "total_steps": a.steps,
           "eval_every": a.eval_every, "checkpoint_every": 0, "num_demos": 1, "seed": a.seed}
   merged = common.train.PRESETS["cpu"]
-  if over is not None:   # the authors' pipeline (+ one change) at the cpu sizes, UTD 0.25
+  if over is not None and over.get("_from") == "cpu":   # a reference: cpu preset + over
+    merged = common.train._merge(merged, {k: v for k, v in over.items() if k != "_from"})
+  elif over is not None:   # the authors' pipeline (+ one change) at the cpu sizes, UTD 0.25
     merged = common.train._merge(common.train._merge(common.train.PRESETS["authors"], over),
                                  common.train.PRESETS["cpu"])
   cfg = common.train.config_from_dict(common.train._merge(merged, base))
+  m = ARMS[arm]   # the whole SWIL reward (offset included) is multiplied by the arm's factor
   return dataclasses.replace(cfg, reward=dataclasses.replace(
-      cfg.reward, scale=cfg.reward.scale * ARMS[arm]))
+      cfg.reward, scale=cfg.reward.scale * m, offset=cfg.reward.offset * m))
 
 
 def cell_name(env: str, variant: str, arm: str) -> str:

@@ -239,9 +239,25 @@ class Checkpointer:
              if kept else "there is no earlier checkpoint")) from e
 
   def _discard_unfinished(self, step: int) -> None:
-    """Removes what a failed save of `step` left (its tmp directory), so it frees the space."""
-    for p in glob.glob(os.path.join(glob.escape(self.directory), f"{step}{TMP_SUFFIX}*")):
-      shutil.rmtree(p, ignore_errors=True)
+    """Removes what a failed save of `step` left (its tmp directory), so it frees the space.
+
+    Orbax's (and tensorstore's) writer threads can still be finishing failed writes when
+    the exception reaches us, and may re-create files in the tmp directory after a first
+    removal (seen on CI: `8.orbax-checkpoint-tmp` left behind). So: wait for the manager,
+    then remove until the directory stays absent for several consecutive checks.
+    """
+    try:
+      self._manager.wait_until_finished()
+    except Exception:  # noqa: BLE001 -- the failed write's own error, already being handled
+      pass
+    pattern = os.path.join(glob.escape(self.directory), f"{step}{TMP_SUFFIX}*")
+    absent, deadline = 0, time.monotonic() + 10.0
+    while absent < 5 and time.monotonic() < deadline:
+      found = glob.glob(pattern)
+      for p in found:
+        shutil.rmtree(p, ignore_errors=True)
+      absent = 0 if found else absent + 1
+      time.sleep(0.02)
     self._manager.reload()
 
   def restore(self, step: int, template: Any) -> tuple[Any, dict[str, Any]]:
