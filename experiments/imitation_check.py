@@ -68,6 +68,11 @@ VARIANTS = {
     "authors-transport-std-absorbing": {"disc": {"bounded": False},
                                         "reward": {"form": "transport", "standardize": True,
                                                    "atom_weight": "unit", "absorbing": True}},
+    # The Kantorovich-potential reward (reward.py: kantorovich_potential) on standardized,
+    # unbounded slices, unit weights (the potential is already per probability measure).
+    "authors-potential-std": {"disc": {"bounded": False},
+                              "reward": {"form": "potential", "standardize": True,
+                                         "atom_weight": "unit"}},
     # References, not SWIL (only the "swil" arm means anything for them): SAC on the
     # ground-truth env reward (what this budget allows at best), and the DAC baseline.
     "sac-env-reward": {"_from": "cpu", "algo": "sac",
@@ -192,6 +197,10 @@ def render_table(results_root: Path, cells: Path, env: str) -> str:
            "`train r/step`: the ground-truth env reward per step of the (stochastic) "
            "training policy over the last 4k steps (the expert's demos: 2.90 per step); a "
            "value near it with a low eval return means a gait like the expert's that falls.",
+           "",
+           "`sac-env-reward` is not imitation: SAC (the authors' SAC settings) on the env's own "
+           "reward, same budget, the best this benchmark's budget allows a reward to reach. "
+           "`dac` is the DAC baseline at the cpu preset.",
            "",
            "| variant | swil final (per seed) | mean | best eval mean | train r/step | zero | "
            "flipped | steps | seeds | wall s | device |",
