@@ -14,7 +14,7 @@ SPACES = ("s", "sa", "ss", "sas", "sas_absorbing")
 DISC_LOSSES = ("max_sw", "bce")
 REWARD_RULES = ("nearest", "right")       # swil_jax/reward.py: RULES
 ATOM_WEIGHTS = ("unit", "1/n")
-REWARD_FORMS = ("replacement", "transport")  # swil_jax/reward.py: FORMS
+REWARD_FORMS = ("replacement", "transport", "potential")  # swil_jax/reward.py: FORMS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,7 +95,9 @@ class RewardConfig:
   rule: str = "nearest"
   # "replacement": minus the change of W2^2 when the sample replaces its atom (eq. 5);
   # "transport": minus the sample's squared distance to the matched expert quantile
-  # (smooth in x; the authors' non-default branch). reward.py: FORMS.
+  # (smooth in x; the authors' non-default branch); "potential": minus the Kantorovich
+  # potential of W2^2 (its first variation in the policy measure), shifted to 0 at the
+  # worst policy atom, so >= 0 on the policy's support. reward.py: FORMS.
   form: str = "replacement"
   # Weight of one atom in the reward: "unit" (per-slice term (x-e)^2 - (a-e)^2) or
   # "1/n" (divided by n: the exact change of SW2^2; the authors' default).

@@ -41,7 +41,10 @@ RULES = ("nearest", "right")
 # the change of W2^2 when the sample replaces its atom, (x - e)^2 - (a - e)^2; or
 # "transport", minus the sample's own transport cost (x - e)^2 to the expert quantile of
 # its atom's rank (the authors' non-default branch that drops the (a - e)^2 baseline).
-FORMS = ("replacement", "transport")
+# Or "potential": minus the sample's Kantorovich potential, the first variation of W2^2 in
+# the policy measure (`kantorovich_potential`): smooth, and it grows along the transport
+# map toward the expert across the whole support, not only inside one rank's cell.
+FORMS = ("replacement", "transport", "potential")
 
 
 # ----------------------------------------------------------------------------
@@ -426,8 +429,60 @@ def _replacement_terms(policy_atoms: jax.Array, matched: jax.Array,
   e_near = jnp.take_along_axis(matched, rank, axis=-1)
   if form == "transport":
     return rank, jnp.square(x - e_near)
+  if form == "potential":   # phi(x) - max_k phi(a_k): reward >= 0 on the policy's atoms
+    phi_x, phi_atoms = kantorovich_potential(policy_atoms, matched, x, method)
+    return rank, phi_x - jnp.max(phi_atoms, axis=-1, keepdims=True)
   # (x - e)^2 - (a - e)^2, factored to avoid cancellation when x ~ a.
   return rank, (x - a_near) * (x + a_near - 2.0 * e_near)
+
+
+def kantorovich_potential(policy_atoms: jax.Array, matched: jax.Array,
+                          x: jax.Array, method: Optional[str] = None) -> jax.Array:
+  """Kantorovich potential of W2^2(policy, expert) at queries x, per slice: [K, B].
+
+  In 1-D the optimal map from the policy atoms a_0 <= ... <= a_{n-1} to the expert is
+  monotone, T(a_k) = e_bar_k (`match_expert_atoms`); between atoms it is interpolated
+  linearly, and outside [a_0, a_{n-1}] it is constant (e_bar_0 resp. e_bar_{n-1}). For
+  the cost |x - y|^2 the potential phi has phi'(x) = 2 (x - T(x)) and is the first
+  variation of W2^2 in the policy measure: moving policy mass dp changes W2^2 by
+  int phi dp to first order. So -phi is the reward whose expectation the policy
+  should maximize to lower W2^2, and its slope points along T(x) - x, toward the
+  matched expert quantile, everywhere.
+
+  phi is anchored at phi(a_0) = 0: phi(a_k) = sum_{j<k} (a_{j+1} - a_j)(d_j + d_{j+1})
+  with d_j = a_j - e_bar_j (the trapezoid rule is exact: x - T(x) is linear in each
+  cell); inside cell k, phi(x) = phi(a_k) + (x - a_k)(d_k + x - T(x)); to the left of
+  a_0, phi(x) = (x - e_bar_0)^2 - d_0^2; to the right of a_{n-1},
+  phi(x) = phi(a_{n-1}) + (x - e_bar_{n-1})^2 - d_{n-1}^2.
+
+  Args:
+    policy_atoms: [K, n] sorted policy atoms.
+    matched: [K, n] matched expert values e_bar (sorted: the coupling is monotone).
+    x: [K, B] queries, row k in slice k.
+    method: `jnp.searchsorted` method (see `nearest_atom`).
+
+  Returns:
+    (phi_x, phi_atoms): [K, B] potential at x, [K, n] potential at the atoms.
+  """
+  a, e = policy_atoms, matched
+  n = a.shape[-1]
+  d = a - e
+  if n == 1:
+    phi_atoms = jnp.zeros_like(a)
+    return jnp.square(x - e) - jnp.square(d), phi_atoms
+  trap = (a[:, 1:] - a[:, :-1]) * (d[:, 1:] + d[:, :-1])          # [K, n-1]
+  phi_atoms = jnp.concatenate([jnp.zeros_like(a[:, :1]), jnp.cumsum(trap, axis=-1)], -1)
+  search = functools.partial(jnp.searchsorted, side="right", method=_resolve_method(method))
+  k = jnp.clip(jax.vmap(search)(a, x) - 1, 0, n - 2)                # cell of x
+  take = lambda v, i: jnp.take_along_axis(v, i, axis=-1)
+  a_k, a_k1, e_k, e_k1 = take(a, k), take(a, k + 1), take(e, k), take(e, k + 1)
+  width = a_k1 - a_k
+  t = jnp.where(width > 0, (x - a_k) / jnp.where(width > 0, width, 1.0), 0.0)
+  inside = take(phi_atoms, k) + (x - a_k) * (a_k - e_k + x - (e_k + t * (e_k1 - e_k)))
+  left = jnp.square(x - e[:, :1]) - jnp.square(d[:, :1])
+  right = (phi_atoms[:, -1:] + jnp.square(x - e[:, -1:]) - jnp.square(d[:, -1:]))
+  phi_x = jnp.where(x < a[:, :1], left, jnp.where(x > a[:, -1:], right, inside))
+  return phi_x, phi_atoms
 
 
 def _finish_reward(change: jax.Array, n: int, normalize: bool,
@@ -492,7 +547,13 @@ def atom_replacement_reward(policy_atoms: jax.Array, expert_atoms: jax.Array,
       sample's own cost under the monotone coupling, without the (a_k - e_bar_k)^2
       baseline. Inside the policy's support the replacement reward is a sawtooth in
       x with mean ~0 over each atom's cell (the baseline jumps from cell to cell);
-      the transport reward is smooth and grows toward the expert quantile.
+      the transport reward is smooth and grows toward the expert quantile. Or
+      "potential": max_k phi(a_k) - phi(x), minus the Kantorovich potential
+      (`kantorovich_potential`, the first variation of W2^2 in the policy measure),
+      shifted so that the policy atom with the highest potential gets 0: smooth,
+      increasing along the transport map toward the expert across the whole support
+      (the transport form is not: with the policy far from a wider expert, the
+      policy's lowest-ranked sample is matched to the farthest expert quantile).
 
   Returns:
     [B] rewards; positive where the replacement lowers the distance.

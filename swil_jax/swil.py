@@ -132,7 +132,7 @@ def make_swil(cfg: Any, obs_size: int, action_size: int) -> imitation.ImitationR
     # The online reward of each fresh sample is the one it got against the atoms it saw.
     if rcfg.relabel:
       stored = fresh.reward
-    elif form == "transport":   # paid against the atoms it saw, before replacing
+    elif form != "replacement":   # transport, potential: against the atoms it saw, before replacing
       stored = reward(state, fresh, ctx)
     else:
       stored = finish(state, rep.reward, fresh)

@@ -326,6 +326,68 @@ def test_transport_form_hand_computed(x64):
     R.atom_replacement_reward(policy, expert, x, form="w1")
 
 
+# ----------------------------------------------------------------------------- reward.form potential
+
+def test_potential_form_hand_computed(x64):
+  # One atom a = 1, expert e = -1: phi(x) = (x + 1)^2 - 4, reward = phi(a) - phi(x) = 4 - (x+1)^2.
+  got = R.atom_replacement_reward(jnp.array([[1.0]]), jnp.array([[-1.0]]),
+                                  jnp.array([[1.0], [0.0], [-1.0], [3.0]]), form="potential")
+  np.testing.assert_allclose(got, [0.0, 3.0, 4.0, -12.0], rtol=1e-12)
+  # a = [0, 2], e = [-1, -1]: phi(x) = x^2 + 2x on [0, 2] (T = -1), phi(a) = [0, 8].
+  # x = 1: phi = 3 -> reward 5; x = -2 (left, T = e_0 = -1): phi = 1 - 1 = 0 -> 8;
+  # x = 3 (right): phi = 8 + 16 - 9 = 15 -> -7. Two slices average; the second is the
+  # mirror image (a = [-2, 0], e = [1, 1]) at -x, so it gives the same values.
+  policy = jnp.array([[0.0, 2.0], [-2.0, 0.0]])
+  expert = jnp.array([[-1.0, -1.0], [1.0, 1.0]])
+  x = jnp.array([[1.0, -1.0], [-2.0, 2.0], [3.0, -3.0], [0.5, -0.5]])
+  got = R.atom_replacement_reward(policy, expert, x, form="potential")
+  np.testing.assert_allclose(got, [5.0, 8.0, -7.0, 8.0 - 1.25], rtol=1e-12)
+  got = R.atom_replacement_reward(policy, expert, x, form="potential", normalize=True,
+                                  scale=2.0)
+  np.testing.assert_allclose(got, np.array([5.0, 8.0, -7.0, 6.75]) * 2 / 2, rtol=1e-12)
+
+
+def test_potential_is_the_first_variation_of_w2_pot(x64):
+  """d/de W2^2((1 - e) p + e delta_x, q) at e -> 0 equals phi(x) - E_p[phi] (POT's exact
+  1-D W2 with weights; the residual is the discretization of T between n = 1000 atoms)."""
+  ot = pytest.importorskip("ot")
+  rng = np.random.default_rng(0)
+  n = 1000
+  a, e = np.sort(rng.normal(1.0, 0.5, n)), np.sort(rng.normal(-1.0, 1.2, n))
+  xs = np.linspace(-4.0, 4.0, 17)
+  phi, phi_atoms = R.kantorovich_potential(jnp.array(a)[None], jnp.array(e)[None],
+                                           jnp.array(xs)[None])
+  pred = np.asarray(phi[0]) - np.asarray(phi_atoms[0]).mean()
+  w = np.full(n, 1.0 / n)
+  base = ot.emd2_1d(a, e, w, w, metric="sqeuclidean")
+  eps = 1e-5
+  fd = np.array([(ot.emd2_1d(np.append(a, x), e, np.append(w * (1 - eps), eps), w,
+                             metric="sqeuclidean") - base) / eps for x in xs])
+  assert np.max(np.abs(fd - pred)) < 0.01 * np.max(np.abs(pred)), np.c_[xs, fd, pred]
+  # and its slope is 2 (x - T(x)), T the linear interpolation of the matched atoms (and
+  # constant outside them): phi(x) - phi(x0) against a fine trapezoid integral.
+  xf = np.linspace(-3.0, 3.0, 30001)
+  phi_f = np.asarray(R.kantorovich_potential(jnp.array(a)[None], jnp.array(e)[None],
+                                             jnp.array(xf)[None])[0][0])
+  g = 2 * (xf - np.interp(xf, a, e))
+  integral = np.concatenate([[0.0], np.cumsum((g[1:] + g[:-1]) / 2 * np.diff(xf))])
+  np.testing.assert_allclose(phi_f - phi_f[0], integral, atol=1e-4)
+
+
+def test_potential_grows_toward_the_expert_where_transport_does_not(x64):
+  """Policy narrow at +1, expert wide at -1: across the policy's support the potential
+  reward rises toward the expert; the rank-matched transport reward falls (the lowest
+  policy sample is matched to the farthest expert quantile)."""
+  rng = np.random.default_rng(1)
+  policy = jnp.array(np.sort(rng.normal(1.0, 0.1, 256)))[None]
+  expert = jnp.array(np.sort(rng.normal(-1.0, 1.0, 256)))[None]
+  x = jnp.linspace(0.8, 1.2, 9)[:, None]
+  pot = np.asarray(R.atom_replacement_reward(policy, expert, x, form="potential"))
+  tra = np.asarray(R.atom_replacement_reward(policy, expert, x, form="transport"))
+  assert np.all(np.diff(pot) < 0) and pot[-1] > -0.5   # ~0 at the worst policy atoms
+  assert tra[0] < tra[-1]
+
+
 @pytest.mark.parametrize("over, message", [
     ({"reward": {"rule": "left"}}, "unknown reward.rule 'left'; valid: nearest, right"),
     ({"reward": {"atom_weight": "2/n"}}, "unknown reward.atom_weight '2/n'"),
