@@ -31,6 +31,7 @@ import jax
 import numpy as np
 
 from swil_jax.checkpoint import DiskFull, free_bytes, is_disk_full, mb, state_bytes
+from swil_jax.runlock import LOCK_FILE
 
 
 def _versions() -> dict[str, str]:
@@ -153,7 +154,7 @@ def check_run_dir(out_dir: str, *, resume: bool) -> None:
   if resume:
     if not (p / "config.json").exists():
       raise FileExistsError(f"--resume: {p} holds no run (no config.json)")
-  elif p.exists() and any(p.iterdir()):
+  elif p.exists() and any(q.name != LOCK_FILE for q in p.iterdir()):   # our own lock aside
     raise FileExistsError(f"run directory {p} already exists and is not empty; pass --resume "
                           "to continue it, or choose another --out (nothing was overwritten)")
 

@@ -33,6 +33,7 @@ from swil_jax import imitation as imitation_lib
 from swil_jax import preempt
 from swil_jax import replay as replay_lib
 from swil_jax import rollout
+from swil_jax import runlock
 from swil_jax import sac as sac_lib
 from swil_jax import sharding
 from swil_jax.config import TrainConfig
@@ -535,24 +536,30 @@ def train(cfg: TrainConfig, *, seeds: int = 1, out_dir: Optional[str] = None,
       checkpointed (unless checkpoint_every=0); `resume=True` continues exactly
       (docs/cluster.md).
     checkpoint.DiskFull: a write to out_dir met a full disk; what was written is intact.
+    runlock.RunDirLocked: another live process is training into out_dir (its lock,
+      swil_jax/runlock.py); nothing was touched.
   """
   # Multi-process runs keep the default handlers: processes that saw the signal at different
   # chunk boundaries would wait on each other's collectives (and they have no --out).
-  with preempt.StopOnSignal(enabled=jax.process_count() == 1) as stop:
+  # The run directory's lock (if any) is held until this returns or raises.
+  with preempt.StopOnSignal(enabled=jax.process_count() == 1) as stop, \
+       runlock.RunLock() as lock:
     return _train_impl(cfg, seeds=seeds, out_dir=out_dir, resume=resume, progress=progress,
                        stop_after_chunks=stop_after_chunks, wandb=wandb, devices=devices,
-                       stop=stop)
+                       stop=stop, lock=lock)
 
 
 def _train_impl(cfg: TrainConfig, *, seeds: int, out_dir: Optional[str], resume: bool,
                 progress: bool, stop_after_chunks: Optional[int], wandb: bool,
-                devices: Optional[Sequence[Any]], stop: preempt.StopOnSignal) -> TrainResult:
+                devices: Optional[Sequence[Any]], stop: preempt.StopOnSignal,
+                lock: runlock.RunLock) -> TrainResult:
   from swil_jax import runlog
   validate(cfg, seeds=seeds, devices=devices)
   if out_dir:
     if jax.process_count() > 1:   # multi-host (swil_jax/sharding.py, docs/multihost.md)
       raise ConfigError(f"a run directory (--out) in a {jax.process_count()}-process run is not "
                         "supported yet: every process would write it; run without --out")
+    lock.acquire(out_dir, resume=resume)   # another live trainer on out_dir: RunDirLocked
     runlog.check_run_dir(out_dir, resume=resume)
   demo_file = read_demos(cfg)   # file errors before the env build (~30 s for MJX on CPU)
   env = rollout.make_env(cfg.env)

@@ -250,9 +250,10 @@ def _tiny_config(demos: str) -> dict:
   }
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def cli(tmp_path_factory):
-  """Runs `python -m swil_jax.train ARGS` with a shared persistent compilation cache."""
+  """Runs `python -m swil_jax.train ARGS` with a persistent compilation cache shared by the
+  session (tests/test_lock.py imports this fixture and compiles the same programs)."""
   cache = tmp_path_factory.mktemp("jax_cache")
   env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(cache),
              JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
@@ -261,6 +262,8 @@ def cli(tmp_path_factory):
   cmd = [sys.executable, "-m", "swil_jax.train", "--no-progress"]
 
   class Cli:
+    env = None   # the subprocesses' environment (tests/test_lock.py runs its own scripts)
+
     def run(self, *args, timeout=300):
       p = subprocess.run(cmd + [str(a) for a in args], capture_output=True, text=True,
                          timeout=timeout, env=env)
@@ -272,6 +275,7 @@ def cli(tmp_path_factory):
       return subprocess.Popen(head + [str(a) for a in args],
                               stdout=subprocess.PIPE if marked else subprocess.DEVNULL,
                               stderr=subprocess.PIPE, text=True, env=env)
+  Cli.env = env
   return Cli()
 
 
