@@ -421,7 +421,46 @@ def save_demos(directory: PathLike, transitions: Any, episode_ids: Any,
 # Load.
 
 
+# How other files begin: a zip (.npz) starts with a local file header "PK\x03\x04" (or an
+# empty archive's "PK\x05\x06"), a bare .npy with "\x93NUMPY".
+_ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")
+_NPY_MAGIC = b"\x93NUMPY"
+_OTHER_MAGIC = ((b"\x89HDF\r\n\x1a\n", "an HDF5 file"), (b"\x1f\x8b", "a gzip file"),
+                (b"\x80", "a Python pickle"), (b"BZh", "a bzip2 file"),
+                (b"\xfd7zXZ\x00", "an xz file"), (b"(\xb5/\xfd", "a zstd file"))
+
+
+def _not_npz(head: bytes) -> Optional[str]:
+  """None if `head` (the file's first bytes) may begin an .npz or .npy; else what it is."""
+  if head.startswith(_ZIP_MAGIC) or head.startswith(_NPY_MAGIC):
+    return None
+  if not head:
+    return "it is empty (0 bytes)"
+  for magic, what in _OTHER_MAGIC:
+    if head.startswith(magic) and (magic != b"\x80" or head[1:2] in b"\x02\x03\x04\x05"):
+      return f"it looks like {what}"
+  try:
+    text = head.decode("utf-8")
+  except UnicodeDecodeError as e:   # a multi-byte character cut at the end is still text
+    text = head[:e.start].decode("utf-8") if e.start >= len(head) - 3 else None
+  if text and all(c.isprintable() or c in "\t\r\n" for c in text):
+    lines = text.splitlines()
+    first = lines[0] if lines else text
+    kind = ("JSON" if first.lstrip()[:1] in ("{", "[") else
+            "a CSV or other text file" if "," in first or "\t" in first else "a text file")
+    return f"it looks like {kind}, starting {first[:60]!r}"
+  return f"it starts with the bytes {head[:8]!r}"
+
+
 def _read_npz(path: pathlib.Path) -> dict[str, np.ndarray]:
+  try:
+    with open(path, "rb") as f:
+      head = f.read(256)
+  except OSError as e:
+    raise _err(path, None, f"unreadable: {type(e).__name__}: {e}") from None
+  what = _not_npz(head)
+  if what is not None:
+    raise DemoError(f"{path} is not a NumPy .npz archive; {what}")
   try:
     npz = np.load(path, allow_pickle=False)
   except Exception as e:  # zipfile, zlib, OSError, ValueError, EOFError...

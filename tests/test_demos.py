@@ -3,6 +3,7 @@ sample_expert, and a property-based fuzz of the loader."""
 import io
 import json
 import os
+import pickle
 import zipfile
 
 import hypothesis
@@ -165,6 +166,23 @@ def test_missing_file(saved, name):
 def test_corrupt_npz(saved, content):
   (saved / demos.DEMOS_FILE).write_bytes(content)
   assert_error(lambda: demos.load_demos(saved), saved / demos.DEMOS_FILE, None)
+
+
+@pytest.mark.parametrize("content, found", [
+    (b"obs_0,obs_1,action_0\n0.1,0.2,0.3\n",
+     "it looks like a CSV or other text file, starting 'obs_0,obs_1,action_0'"),
+    (b'{"observations": [[0.1]]}', "it looks like JSON, starting "),
+    (pickle.dumps({"observations": [0.1]}), "it looks like a Python pickle"),
+    (b"", "it is empty (0 bytes)"),
+    (bytes(range(200, 256)), "it starts with the bytes b'\\xc8\\xc9"),
+])
+def test_a_file_that_is_not_an_npz_is_named_so(saved, content, found):
+  """Not numpy's hint to load it with allow_pickle (a CSV renamed demos.npz got that)."""
+  path = saved / demos.DEMOS_FILE
+  path.write_bytes(content)
+  msg = assert_error(lambda: demos.load_demos(saved), path, None,
+                     f"{path} is not a NumPy .npz archive; ", found)
+  assert "allow_pickle" not in msg and "pickle.load" not in msg
 
 
 def test_truncated_npz(saved):

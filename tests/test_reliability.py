@@ -606,7 +606,7 @@ def _demo_copy(src: str, dst: Path) -> Path:
 @pytest.mark.parametrize("setup, env_name, message", [
     ("missing", "inverted_pendulum", "demo directory does not exist"),
     ("truncate_npz", "inverted_pendulum", "demos.npz: unreadable or corrupt npz"),
-    ("garbage_npz", "inverted_pendulum", "demos.npz: unreadable or corrupt npz"),
+    ("garbage_npz", "inverted_pendulum", "demos.npz is not a NumPy .npz archive; it starts with"),
     ("truncate_json", "inverted_pendulum", "metadata.json: unreadable or corrupt JSON"),
     ("ok", "hopper", "field 'env': is 'inverted_pendulum' but demos for 'hopper' were requested"),
     ("too_few", "inverted_pendulum", "with num_demos=10, subsample=1: asked for 10 trajectories "
