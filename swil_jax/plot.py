@@ -10,7 +10,9 @@ default (`--band std`: mean +/- one standard deviation over seeds, population
 std). The y-axis is the expert-normalized return (`normalized_return_per_seed`,
 return / expert return of the demos) when every run has it, else the raw return;
 `--normalized` / `--raw` force one. Curve labels come from each run's config.json
-(env, backend, algo, number of demos).
+(env, backend, algo, number of demos, seeds), followed by every other config key whose
+value differs between the runs plotted together (e.g. "reward.scale=0"); runs whose
+labels still coincide get their directory name.
 
 matplotlib is an optional dependency (`pip install -e ".[plot]"`); it is imported
 only when a plot is drawn, and drawn with the Agg canvas directly, so pyplot's
@@ -22,7 +24,7 @@ import os
 import pathlib
 import sys
 import warnings
-from typing import Optional, Sequence, Union
+from typing import Any, Optional, Sequence, Union
 
 import numpy as np
 
@@ -160,6 +162,73 @@ def run_label(run_dir: PathLike) -> str:
   return ", ".join(parts)
 
 
+# Config keys that run_label already shows (num_demos and subsample only for algos with demos).
+_LABEL_KEYS = ("env.name", "env.backend", "algo")
+_DEMO_LABEL_KEYS = ("num_demos", "subsample")
+MAX_LABEL_KEYS = 4   # differing keys named in a label; the rest are counted
+_ABSENT = object()
+
+
+def flat_config(config: dict, prefix: str = "") -> dict:
+  """A nested config mapping with dotted keys: {"reward": {"scale": 1}} -> {"reward.scale": 1}."""
+  flat = {}
+  for k, v in config.items():
+    if isinstance(v, dict) and v:
+      flat.update(flat_config(v, f"{prefix}{k}."))
+    else:
+      flat[prefix + k] = v
+  return flat
+
+
+def differing_keys(run_dirs: Sequence[PathLike]) -> list[str]:
+  """The dotted config keys whose values (or presence) differ between the runs, sorted."""
+  return _differing([flat_config(read_config(r)["config"]) for r in run_dirs])
+
+
+def _differing(flats: Sequence[dict]) -> list[str]:
+  keys = sorted(set().union(*flats)) if flats else []
+  return [k for k in keys
+          if len({json.dumps(f[k], sort_keys=True) if k in f else None for f in flats}) > 1]
+
+
+def _value_text(v: Any) -> str:
+  if v is _ABSENT:
+    return "(absent)"
+  if isinstance(v, float):
+    return f"{v:g}"
+  if isinstance(v, str):
+    return v
+  return json.dumps(v)
+
+
+def run_labels(run_dirs: Sequence[PathLike]) -> list[str]:
+  """One curve label per run: `run_label`, then the config keys that differ between the runs.
+
+  E.g. two SWIL runs that differ only in reward.scale: "hopper/mjx swil, 1 demo, 2 seeds,
+  reward.scale=0" and "..., reward.scale=1". Keys `run_label` already shows are not
+  repeated; past MAX_LABEL_KEYS keys, the rest are counted ("+3 more keys"). Labels that
+  still coincide (nothing differs) get the run directory's name, "... [run_b]".
+  """
+  run_dirs = list(run_dirs)
+  labels = [run_label(r) for r in run_dirs]
+  if len(run_dirs) > 1:
+    configs = [read_config(r)["config"] for r in run_dirs]
+    shown = set(_LABEL_KEYS)
+    if all(c.get("algo") != "sac" for c in configs):
+      shown.update(_DEMO_LABEL_KEYS)
+    flats = [flat_config(c) for c in configs]
+    keys = [k for k in _differing(flats) if k not in shown]
+    named, more = keys[:MAX_LABEL_KEYS], len(keys) - MAX_LABEL_KEYS
+    for i, flat in enumerate(flats):
+      parts = [f"{k}={_value_text(flat.get(k, _ABSENT))}" for k in named]
+      if more > 0:
+        parts.append(f"+{more} more key{'s' if more != 1 else ''}")
+      if parts:
+        labels[i] = ", ".join([labels[i]] + parts)
+  return [f"{lab} [{pathlib.Path(r).name}]" if labels.count(lab) > 1 else lab
+          for lab, r in zip(labels, run_dirs)]
+
+
 def _band(returns: np.ndarray, band: str) -> tuple[np.ndarray, np.ndarray]:
   mean = returns.mean(axis=1)
   if band == "minmax":
@@ -195,9 +264,9 @@ def plot_runs(run_dirs: Sequence[PathLike], out_path: PathLike, *,
     normalized: True: expert-normalized returns (every run must have them);
       False: raw returns; None: normalized if every run has them, else raw.
     title: figure title; default none.
-    labels: one legend label per run; default from each run's config.json
-      (`run_label`), with the directory name appended where two runs would
-      otherwise share a label.
+    labels: one legend label per run; default from the runs' config.json files
+      (`run_labels`: what each run is, then the config keys that differ between the
+      runs, then the directory name where two labels would still coincide).
     band: "minmax" or "std".
 
   Returns:
@@ -222,9 +291,7 @@ def plot_runs(run_dirs: Sequence[PathLike], out_path: PathLike, *,
     normalized = all(has_normalized(r) for r in run_dirs)
   curves = [read_curve(r, normalized=normalized) for r in run_dirs]
   if labels is None:
-    labels = [run_label(r) for r in run_dirs]
-    labels = [f"{lab} [{pathlib.Path(r).name}]" if labels.count(lab) > 1 else lab
-              for lab, r in zip(labels, run_dirs)]
+    labels = run_labels(run_dirs)
 
   fig = _agg_figure()
   ax = fig.add_subplot(1, 1, 1)

@@ -10,16 +10,18 @@ pytest.importorskip("matplotlib")
 from PIL import Image  # noqa: E402  (matplotlib depends on Pillow)
 
 
-def _config(env="hopper", backend="positional", algo="swil", num_demos=1, seeds=2):
+def _config(env="hopper", backend="positional", algo="swil", num_demos=1, seeds=2, extra=None):
   return {"config": {"env": {"name": env, "backend": backend, "episode_length": 1000,
                              "action_repeat": 1},
-                     "algo": algo, "num_demos": num_demos, "subsample": 1},
+                     "algo": algo, "num_demos": num_demos, "subsample": 1,
+                     "reward": {"scale": 1.0, "num_atoms": 256},
+                     "sac": {"policy_hidden": [256, 256]}, **(extra or {})},
           "seeds": seeds}
 
 
-def _write_run(path, lines, **config_kw):
+def _write_run(path, lines, config=None, **config_kw):
   path.mkdir()
-  (path / "config.json").write_text(json.dumps(_config(**config_kw)))
+  (path / "config.json").write_text(json.dumps(config or _config(**config_kw)))
   (path / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
   return path
 
@@ -69,6 +71,61 @@ def test_run_label(tmp_path):
   assert plot.run_label(b) == "ant/mjx sac, 1 seed"
   c = _write_run(tmp_path / "c", LINES, num_demos=10)
   assert plot.run_label(c) == "hopper/positional swil, 10 demos, 2 seeds"
+
+
+def _with(changes: dict, **kw) -> dict:
+  """_config(**kw) with dotted-key changes, e.g. {"reward.scale": 0.0}."""
+  record = _config(**kw)
+  for dotted, v in changes.items():
+    *path, last = dotted.split(".")
+    d = record["config"]
+    for k in path:
+      d = d.setdefault(k, {})
+    d[last] = v
+  return record
+
+
+def test_labels_name_the_config_keys_that_differ(tmp_path):
+  a = _write_run(tmp_path / "a", LINES, config=_with({"reward.scale": 0.0}))
+  b = _write_run(tmp_path / "b", LINES)
+  assert plot.differing_keys([a, b]) == ["reward.scale"]
+  assert plot.run_labels([a, b]) == ["hopper/positional swil, 1 demo, 2 seeds, reward.scale=0",
+                                     "hopper/positional swil, 1 demo, 2 seeds, reward.scale=1"]
+  # Keys the label shows are not repeated; lists, strings, booleans, an absent key.
+  c = _write_run(tmp_path / "c", LINES, config=_with(
+      {"sac.policy_hidden": [64, 64], "reward.kind": "sw", "standardize": True}, num_demos=4))
+  assert plot.differing_keys([b, c]) == ["num_demos", "reward.kind", "sac.policy_hidden",
+                                         "standardize"]
+  assert plot.run_labels([b, c]) == [
+      "hopper/positional swil, 1 demo, 2 seeds, reward.kind=(absent), "
+      "sac.policy_hidden=[256, 256], standardize=(absent)",
+      "hopper/positional swil, 4 demos, 2 seeds, reward.kind=sw, sac.policy_hidden=[64, 64], "
+      "standardize=true"]
+  # Past MAX_LABEL_KEYS differing keys, the rest are counted.
+  d = _write_run(tmp_path / "d", LINES, config=_with({f"k{i}": i for i in range(6)}))
+  assert plot.run_labels([b, d])[1] == ("hopper/positional swil, 1 demo, 2 seeds, k0=0, k1=1, "
+                                        "k2=2, k3=3, +2 more keys")
+  # Nothing differs: the label as before, plus the run directory's name; one run: no diff.
+  e = _write_run(tmp_path / "e", LINES)
+  assert plot.run_labels([b, e]) == ["hopper/positional swil, 1 demo, 2 seeds [b]",
+                                     "hopper/positional swil, 1 demo, 2 seeds [e]"]
+  assert plot.run_labels([a]) == ["hopper/positional swil, 1 demo, 2 seeds"]
+
+
+def test_cli_legend_shows_the_differing_key(tmp_path, monkeypatch):
+  from matplotlib.axes import Axes
+  seen, legend = [], Axes.legend
+
+  def spy(self, *args, **kwargs):
+    seen.append(self.get_legend_handles_labels()[1])
+    return legend(self, *args, **kwargs)
+
+  monkeypatch.setattr(Axes, "legend", spy)
+  a = _write_run(tmp_path / "scale0", LINES, config=_with({"reward.scale": 0.0}))
+  b = _write_run(tmp_path / "scale1", LINES)
+  assert plot.main([str(a), str(b), "--out", str(tmp_path / "ab.png")]) == 0
+  assert seen == [["hopper/positional swil, 1 demo, 2 seeds, reward.scale=0",
+                   "hopper/positional swil, 1 demo, 2 seeds, reward.scale=1", "expert"]]
 
 
 def test_plot_runs_writes_png_of_expected_size(run, tmp_path):
