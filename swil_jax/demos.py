@@ -430,7 +430,13 @@ _OTHER_MAGIC = ((b"\x89HDF\r\n\x1a\n", "an HDF5 file"), (b"\x1f\x8b", "a gzip fi
                 (b"\xfd7zXZ\x00", "an xz file"), (b"(\xb5/\xfd", "a zstd file"))
 
 
-def _not_npz(head: bytes) -> Optional[str]:
+def read_head(path: pathlib.Path, n: int = 256) -> bytes:
+  """The first n bytes of a file (for not_npz_reason)."""
+  with open(path, "rb") as f:
+    return f.read(n)
+
+
+def not_npz_reason(head: bytes) -> Optional[str]:
   """None if `head` (the file's first bytes) may begin an .npz or .npy; else what it is."""
   if head.startswith(_ZIP_MAGIC) or head.startswith(_NPY_MAGIC):
     return None
@@ -454,11 +460,10 @@ def _not_npz(head: bytes) -> Optional[str]:
 
 def _read_npz(path: pathlib.Path) -> dict[str, np.ndarray]:
   try:
-    with open(path, "rb") as f:
-      head = f.read(256)
+    head = read_head(path)
   except OSError as e:
     raise _err(path, None, f"unreadable: {type(e).__name__}: {e}") from None
-  what = _not_npz(head)
+  what = not_npz_reason(head)
   if what is not None:
     raise DemoError(f"{path} is not a NumPy .npz archive; {what}")
   try:

@@ -349,6 +349,12 @@ def _imitation_trajectories(path: pathlib.Path):
   if not path.is_file():
     raise _err(path, None, "missing")
   try:
+    what = demos.not_npz_reason(demos.read_head(path))
+  except OSError as e:
+    raise _err(path, None, f"unreadable: {type(e).__name__}: {e}") from None
+  if what is not None and "a Python pickle" not in what:
+    raise DemoError(f"{path} is not a NumPy .npz archive; {what}")
+  try:
     npz = np.load(path, allow_pickle=False)
   except ValueError as e:
     if "pickle" in str(e):

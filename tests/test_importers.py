@@ -284,6 +284,10 @@ def test_imitation_errors(tmp_path):
   path.write_bytes(pickle.dumps([1, 2, 3]))
   with pytest.raises(demos.DemoError, match="old pickle layout.*refused"):
     importers.read_imitation(path)
+  path.write_text("obs,acts,rews\n0.1,0.2,1.0\n")   # a CSV renamed .npz: not "pickle"
+  with pytest.raises(demos.DemoError, match=f"^{path} is not a NumPy .npz archive; it looks "
+                                            "like a CSV or other text file, starting 'obs,acts"):
+    importers.read_imitation(path)
   with pytest.raises(demos.DemoError, match="missing"):
     importers.read_imitation(tmp_path / "none.npz")
 
