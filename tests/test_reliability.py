@@ -250,11 +250,12 @@ def _tiny_config(demos: str) -> dict:
   }
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def cli(tmp_path_factory):
   """Runs `python -m swil_jax.train ARGS` with a persistent compilation cache shared by the
   session (tests/test_lock.py imports this fixture and compiles the same programs)."""
-  cache = tmp_path_factory.mktemp("jax_cache")
+  cache = tmp_path_factory.getbasetemp() / "jax_cache"
+  cache.mkdir(exist_ok=True)
   env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(cache),
              JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
              JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0",
