@@ -252,8 +252,10 @@ def _tiny_config(demos: str) -> dict:
 
 @pytest.fixture(scope="module")
 def cli(tmp_path_factory):
-  """Runs `python -m swil_jax.train ARGS` with a shared persistent compilation cache."""
-  cache = tmp_path_factory.mktemp("jax_cache")
+  """Runs `python -m swil_jax.train ARGS` with a persistent compilation cache shared by the
+  session (tests/test_lock.py imports this fixture and compiles the same programs)."""
+  cache = tmp_path_factory.getbasetemp() / "jax_cache"
+  cache.mkdir(exist_ok=True)
   env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(cache),
              JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
              JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0",
@@ -261,6 +263,8 @@ def cli(tmp_path_factory):
   cmd = [sys.executable, "-m", "swil_jax.train", "--no-progress"]
 
   class Cli:
+    env = None   # the subprocesses' environment (tests/test_lock.py runs its own scripts)
+
     def run(self, *args, timeout=300):
       p = subprocess.run(cmd + [str(a) for a in args], capture_output=True, text=True,
                          timeout=timeout, env=env)
@@ -272,6 +276,7 @@ def cli(tmp_path_factory):
       return subprocess.Popen(head + [str(a) for a in args],
                               stdout=subprocess.PIPE if marked else subprocess.DEVNULL,
                               stderr=subprocess.PIPE, text=True, env=env)
+  Cli.env = env
   return Cli()
 
 
@@ -602,7 +607,7 @@ def _demo_copy(src: str, dst: Path) -> Path:
 @pytest.mark.parametrize("setup, env_name, message", [
     ("missing", "inverted_pendulum", "demo directory does not exist"),
     ("truncate_npz", "inverted_pendulum", "demos.npz: unreadable or corrupt npz"),
-    ("garbage_npz", "inverted_pendulum", "demos.npz: unreadable or corrupt npz"),
+    ("garbage_npz", "inverted_pendulum", "demos.npz is not a NumPy .npz archive; it starts with"),
     ("truncate_json", "inverted_pendulum", "metadata.json: unreadable or corrupt JSON"),
     ("ok", "hopper", "field 'env': is 'inverted_pendulum' but demos for 'hopper' were requested"),
     ("too_few", "inverted_pendulum", "with num_demos=10, subsample=1: asked for 10 trajectories "
