@@ -63,8 +63,8 @@ import jax.numpy as jnp
 import optax
 
 from swil_jax.config import BaselineConfig
-from swil_jax import discriminator, imitation, spaces
-from swil_jax.imitation import PolicyContext
+from swil_jax import discriminator, imitation_reward, spaces
+from swil_jax.imitation_reward import PolicyContext
 from swil_jax.types import Metrics, Transition
 
 DAC_REWARDS = ("logit", "softplus")
@@ -219,7 +219,7 @@ def _features(t: Transition, space: str) -> jax.Array:
 
 def make_adversarial(cfg: Any, obs_size: int, action_size: int, *, name: str,
                      spectral_norm: bool, gradient_penalty: float, entropy_coef: float,
-                     absorbing: bool, reward_kind: str) -> imitation.ImitationReward:
+                     absorbing: bool, reward_kind: str) -> imitation_reward.ImitationReward:
   """A GAIL-family reward: one-logit discriminator on `cfg.reward.space` features.
 
   Args:
@@ -297,12 +297,12 @@ def make_adversarial(cfg: Any, obs_size: int, action_size: int, *, name: str,
     r = _clip(to_reward(out), clip)
     return spaces.absorbing_tail(r[:-1], r[-1], batch.termination, discount)
 
-  return imitation.ImitationReward(
-      name=name, init=init, update=update, observe=imitation.no_observe, reward=reward,
+  return imitation_reward.ImitationReward(
+      name=name, init=init, update=update, observe=imitation_reward.no_observe, reward=reward,
       relabel=True, update_batch_size=cfg.disc.batch_size)
 
 
-def make_gail(cfg: Any, obs_size: int, action_size: int) -> imitation.ImitationReward:
+def make_gail(cfg: Any, obs_size: int, action_size: int) -> imitation_reward.ImitationReward:
   """Off-policy GAIL: BCE discriminator, reward softplus(logit) = -log(1 - D)."""
   return make_adversarial(cfg, obs_size, action_size, name="gail", spectral_norm=False,
                           gradient_penalty=cfg.disc.gradient_penalty,
@@ -311,7 +311,7 @@ def make_gail(cfg: Any, obs_size: int, action_size: int) -> imitation.ImitationR
 
 
 def make_gail_sn(cfg: Any, obs_size: int, action_size: int, *, name: str = "gail-sn"
-                 ) -> imitation.ImitationReward:
+                 ) -> imitation_reward.ImitationReward:
   """GAIL with a spectrally normalised discriminator (also the reward of "gail-ppo")."""
   return make_adversarial(cfg, obs_size, action_size, name=name, spectral_norm=True,
                           gradient_penalty=cfg.disc.gradient_penalty,
@@ -319,7 +319,7 @@ def make_gail_sn(cfg: Any, obs_size: int, action_size: int, *, name: str = "gail
                           absorbing=False, reward_kind="softplus")
 
 
-def make_dac(cfg: Any, obs_size: int, action_size: int) -> imitation.ImitationReward:
+def make_dac(cfg: Any, obs_size: int, action_size: int) -> imitation_reward.ImitationReward:
   """DAC: gradient penalty 10, entropy bonus 1e-3, absorbing states, reward = logit."""
   bcfg = baseline_config(cfg)
   return make_adversarial(cfg, obs_size, action_size, name="dac", spectral_norm=False,
@@ -331,7 +331,7 @@ def make_dac(cfg: Any, obs_size: int, action_size: int) -> imitation.ImitationRe
 # ----------------------------------------------------------------------------- AIRL
 
 
-def make_airl(cfg: Any, obs_size: int, action_size: int) -> imitation.ImitationReward:
+def make_airl(cfg: Any, obs_size: int, action_size: int) -> imitation_reward.ImitationReward:
   """AIRL on SAC: logit = g(x) + gamma (1 - term) h(s') - h(s) - log pi(a|s); reward = logit.
 
   g sees `cfg.reward.space` features, h the observation; both are `cfg.disc.hidden`
@@ -384,8 +384,8 @@ def make_airl(cfg: Any, obs_size: int, action_size: int) -> imitation.ImitationR
              ) -> jax.Array:
     return _clip(logits(state.variables, batch, log_pi(ctx, batch)), bcfg.reward_clip)
 
-  return imitation.ImitationReward(
-      name="airl", init=init, update=update, observe=imitation.no_observe, reward=reward,
+  return imitation_reward.ImitationReward(
+      name="airl", init=init, update=update, observe=imitation_reward.no_observe, reward=reward,
       relabel=True, update_batch_size=cfg.disc.batch_size)
 
 
@@ -458,7 +458,7 @@ def pwil_reward(cost: jax.Array, *, alpha: float, beta: float, horizon: int,
   return alpha * jnp.exp(-beta * horizon / math.sqrt(dim) * cost)
 
 
-def make_pwil(cfg: Any, obs_size: int, action_size: int) -> imitation.ImitationReward:
+def make_pwil(cfg: Any, obs_size: int, action_size: int) -> imitation_reward.ImitationReward:
   """PWIL's greedy-coupling reward, per env and on device (module docstring)."""
   space, bcfg = cfg.reward.space, baseline_config(cfg)
   num_envs = cfg.num_envs
@@ -489,7 +489,7 @@ def make_pwil(cfg: Any, obs_size: int, action_size: int) -> imitation.ImitationR
     weights = jnp.where(done[:, None], horizon, weights).astype(jnp.int32)
     return state.replace(weights=weights), r.astype(fresh.reward.dtype)
 
-  return imitation.ImitationReward(
+  return imitation_reward.ImitationReward(
       name="pwil", init=init, update=lambda state, p, e, key, ctx: (state, {}),
       observe=observe, reward=lambda state, batch, ctx: batch.reward, relabel=False,
       update_batch_size=1, uses_updates=False)
@@ -498,17 +498,9 @@ def make_pwil(cfg: Any, obs_size: int, action_size: int) -> imitation.ImitationR
 # ----------------------------------------------------------------------------- registry
 
 
-def make_bc_reward(cfg: Any, obs_size: int, action_size: int) -> imitation.ImitationReward:
+def make_bc_reward(cfg: Any, obs_size: int, action_size: int) -> imitation_reward.ImitationReward:
   """"bc" has no reward; its learner (`bc.make_pipeline`) never calls this one's functions
   but the stored env reward passes through unchanged."""
   del cfg, obs_size, action_size
-  return dataclasses.replace(imitation.make_ground_truth(), name="bc")
+  return dataclasses.replace(imitation_reward.make_ground_truth(), name="bc")
 
-
-imitation.register("gail", make_gail)
-imitation.register("gail-sn", make_gail_sn)
-imitation.register("dac", make_dac)
-imitation.register("airl", make_airl)
-imitation.register("pwil", make_pwil)
-imitation.register("gail-ppo", lambda cfg, o, a: make_gail_sn(cfg, o, a, name="gail-ppo"))
-imitation.register("bc", make_bc_reward)

@@ -28,8 +28,10 @@ import optax
 
 from swil_jax.config import BCConfig
 from swil_jax import demos as demos_lib
-from swil_jax import imitation, rollout
+from swil_jax import rollout
 from swil_jax import sac as sac_lib
+from swil_jax.imitation_reward import ImitationReward
+from swil_jax.pipeline import Pipeline, Schedule, checkpoint_chunks, count_nonfinite
 from swil_jax.types import Metrics, Transition
 
 BC_LOSSES = ("mse", "nll")
@@ -154,9 +156,9 @@ class BCState:
   bc_steps: jax.Array
 
 
-def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: imitation.ImitationReward, *,
+def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: ImitationReward, *,
                   bc_cfg: BCConfig | None = None):
-  """BC as a `train.Pipeline` (for ONE seed; `train.compile_pipeline` vmaps it).
+  """BC as a `pipeline.Pipeline` (for ONE seed; `sharding.compile_pipeline` vmaps it).
 
   Args:
     cfg: TrainConfig (uses sac.*, env.episode_length, eval_episodes, eval_every and
@@ -167,20 +169,19 @@ def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: imitation.ImitationRe
     bc_cfg: overrides `bc_config(cfg)`.
 
   Returns:
-    train.Pipeline(init, chunk, evaluate, schedule).
+    pipeline.Pipeline(init, chunk, evaluate, schedule).
   """
-  from swil_jax import train as train_lib
   del imit
   bcfg = bc_cfg or bc_config(cfg)
   _check(bcfg)
   nets = sac_lib.make_networks(rollout.obs_size(env), rollout.action_size(env), cfg.sac)
   optimizer = optax.adam(bcfg.learning_rate)
   chunks = math.ceil(bcfg.num_steps / bcfg.steps_per_chunk)
-  sched = train_lib.Schedule(
+  sched = Schedule(
       num_envs=0, grad_updates=bcfg.steps_per_chunk, iters_per_period=1, disc_updates=0,
       prefill_iters=0, periods_per_chunk=1, num_chunks=chunks,
       eval_every_chunks=max(1, round(cfg.eval_every / bcfg.steps_per_chunk)),
-      checkpoint_every_chunks=train_lib.checkpoint_chunks(cfg.checkpoint_every, bcfg.steps_per_chunk))
+      checkpoint_every_chunks=checkpoint_chunks(cfg.checkpoint_every, bcfg.steps_per_chunk))
 
   def init(key: jax.Array, expert: Transition) -> BCState:
     k_sac, key = jax.random.split(key)
@@ -205,8 +206,7 @@ def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: imitation.ImitationRe
                           bc_steps=state.bc_steps + bcfg.steps_per_chunk)
     m = {k: jnp.mean(v) for k, v in ms.items()}
     m["bc_steps"] = state.bc_steps.astype(jnp.float32)
-    m["nonfinite_params"] = sum(jnp.sum(~jnp.isfinite(x)) for x in
-                                jax.tree.leaves(sac_state.policy_params))
+    m["nonfinite_params"] = count_nonfinite(sac_state.policy_params)
     return state, m
 
   def evaluate(state: BCState, key: jax.Array) -> jax.Array:
@@ -214,4 +214,4 @@ def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: imitation.ImitationRe
     return rollout.evaluate(eval_env, policy, key, num_episodes=cfg.eval_episodes,
                             episode_length=cfg.env.episode_length)
 
-  return train_lib.Pipeline(init=init, chunk=chunk, evaluate=evaluate, schedule=sched)
+  return Pipeline(init=init, chunk=chunk, evaluate=evaluate, schedule=sched)

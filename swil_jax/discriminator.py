@@ -26,11 +26,13 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from swil_jax import config as config_lib
 from swil_jax.config import DiscConfig
 
 _ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
     "tanh": jnp.tanh, "relu": nn.relu, "elu": nn.elu, "silu": nn.silu,
 }
+assert tuple(_ACTIVATIONS) == config_lib.ACTIVATIONS
 
 
 class ProjectionNet(nn.Module):

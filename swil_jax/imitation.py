@@ -1,101 +1,47 @@
-"""The interface every imitation reward implements, and the registry of algorithms.
+"""The registry of imitation algorithms: `--algo` name -> the reward it trains with.
 
-An imitation reward is four pure functions over its own state pytree:
-
-  init(key, expert)                          -> state
-  update(state, policy_batch, expert_batch, key, ctx) -> (state, metrics)
-      called every `DiscConfig.update_every` env steps on `update_batch_size`
-      replay and expert transitions (the discriminator / projection-net step);
-  observe(state, fresh, ctx)                 -> (state, reward [E])
-      called on the transitions just collected from the E envs (per-env online
-      state such as PWIL's greedy coupling or SWIL's atom replacement); when
-      `relabel` is False its reward is what gets stored in the replay buffer;
-  reward(state, batch, ctx)                  -> reward [B]
-      when `relabel` is True, SAC batches are relabelled with it at sample time.
-
-`ctx` is a `PolicyContext` carrying what some rewards need from the learner (AIRL
-needs log pi(a|s)). All shapes: expert and batches are `Transition`s with a
-leading batch axis.
-
-The trainer knows only this interface; each algorithm lives in its own module.
+An explicit table of the built-in rewards (no import-time registration): a reward module
+that fails to import raises its own error here. The interface they implement is
+swil_jax/imitation_reward.py (re-exported here); which config fields size each one's
+update batch is `config.UPDATE_BATCH_FIELDS`, whose names must be this table's.
+To add an algorithm: docs/architecture.md.
 """
-import dataclasses
-from typing import Any, Callable, NamedTuple, Optional
+from typing import Any, Callable
 
-import jax
-import jax.numpy as jnp
-
-from swil_jax.types import Metrics, Transition
-
-
-class PolicyContext(NamedTuple):
-  """What the learner lends the reward. log_prob(obs [B,O], action [B,A]) -> [B]."""
-  log_prob: Optional[Callable[[jax.Array, jax.Array], jax.Array]] = None
-
-
-@dataclasses.dataclass(frozen=True)
-class ImitationReward:
-  name: str
-  init: Callable[[jax.Array, Transition], Any]
-  update: Callable[[Any, Transition, Transition, jax.Array, PolicyContext], tuple[Any, Metrics]]
-  observe: Callable[[Any, Transition, PolicyContext], tuple[Any, jax.Array]]
-  reward: Callable[[Any, Transition, PolicyContext], jax.Array]
-  relabel: bool = True
-  update_batch_size: int = 256
-  # False for the ground-truth reward: no discriminator updates are scheduled.
-  uses_updates: bool = True
-
-
-def no_observe(state: Any, fresh: Transition, ctx: PolicyContext) -> tuple[Any, jax.Array]:
-  """observe() for rewards without per-env online state: returns the env reward."""
-  del ctx
-  return state, fresh.reward
-
-
-def make_ground_truth() -> ImitationReward:
-  """Plain SAC on the env reward ("--algo sac"): the reference learner."""
-  return ImitationReward(
-      name="sac",
-      init=lambda key, expert: jnp.zeros(()),
-      update=lambda state, p, e, key, ctx: (state, {}),
-      observe=no_observe,
-      reward=lambda state, batch, ctx: batch.reward,
-      relabel=False,
-      update_batch_size=1,
-      uses_updates=False)
-
+from swil_jax import baselines, swil
+from swil_jax import config as config_lib
+from swil_jax.imitation_reward import (  # noqa: F401  (the interface, re-exported)
+    ImitationReward, PolicyContext, make_ground_truth, no_observe)
 
 # name -> factory(cfg: TrainConfig, obs_size, action_size) -> ImitationReward.
-_REGISTRY: dict[str, Callable[..., ImitationReward]] = {}
-
-
-def register(name: str, factory: Callable[..., ImitationReward]) -> None:
-  _REGISTRY[name] = factory
+_FACTORIES: dict[str, Callable[[Any, int, int], ImitationReward]] = {
+    "sac": lambda cfg, o, a: make_ground_truth(),
+    "swil": swil.make_swil,
+    "gail": baselines.make_gail,
+    "gail-sn": baselines.make_gail_sn,
+    "dac": baselines.make_dac,
+    "airl": baselines.make_airl,
+    "pwil": baselines.make_pwil,
+    "gail-ppo": lambda cfg, o, a: baselines.make_gail_sn(cfg, o, a, name="gail-ppo"),
+    "bc": baselines.make_bc_reward,
+}
+if tuple(sorted(_FACTORIES)) != config_lib.ALGORITHMS:
+  raise ImportError(f"swil_jax.imitation lists {sorted(_FACTORIES)} but config.ALGORITHMS is "
+                    f"{config_lib.ALGORITHMS}: add the algorithm to both")
 
 
 def algorithms() -> tuple[str, ...]:
-  _load_builtin()
-  return tuple(sorted(_REGISTRY))
+  return tuple(sorted(_FACTORIES))
 
 
 def make(name: str, cfg: Any, obs_size: int, action_size: int) -> ImitationReward:
   """Builds the named imitation reward for a TrainConfig."""
-  _load_builtin()
-  if name not in _REGISTRY:
+  if name not in _FACTORIES:
     raise ValueError(f"unknown algo {name!r}; valid: {', '.join(algorithms())}")
-  return _REGISTRY[name](cfg, obs_size, action_size)
-
-
-_LOADED = []
-
-
-def _load_builtin() -> None:
-  if _LOADED:
-    return
-  _LOADED.append(True)
-  from swil_jax import swil  # noqa: F401  (registers "swil")
-  register("sac", lambda cfg, o, a: make_ground_truth())
-  try:
-    from swil_jax import baselines  # noqa: F401  (registers the paper's baselines)
-  except ImportError:
-    pass
+  imit = _FACTORIES[name](cfg, obs_size, action_size)
+  want = config_lib.update_batch_size(name, cfg)
+  if imit.uses_updates and imit.update_batch_size != want:
+    raise AssertionError(
+        f"{name}: the reward samples {imit.update_batch_size} per update but "
+        f"config.UPDATE_BATCH_FIELDS says {config_lib.update_batch_formula(name)} = {want}")
+  return imit

@@ -40,8 +40,10 @@ import optax
 
 from swil_jax.config import PPOConfig
 from swil_jax import demos as demos_lib
-from swil_jax import imitation, rollout
+from swil_jax import rollout
 from swil_jax import sac as sac_lib
+from swil_jax.imitation_reward import ImitationReward, PolicyContext
+from swil_jax.pipeline import Pipeline, Schedule, checkpoint_chunks, count_nonfinite
 from swil_jax.types import Metrics, Transition
 
 
@@ -221,9 +223,9 @@ class _Rollout(flax.struct.PyTreeNode):
   log_prob: jax.Array          # [U, E] behaviour log pi(a|s), from u
 
 
-def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: imitation.ImitationReward, *,
+def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: ImitationReward, *,
                   ppo_cfg: PPOConfig | None = None):
-  """PPO with the imitation reward `imit` as a `train.Pipeline` (for ONE seed).
+  """PPO with the imitation reward `imit` as a `pipeline.Pipeline` (for ONE seed).
 
   Args:
     cfg: TrainConfig (num_envs, total_steps, log_every, eval_every, checkpoint_every,
@@ -236,12 +238,11 @@ def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: imitation.ImitationRe
     ppo_cfg: overrides `ppo_config(cfg)`.
 
   Returns:
-    train.Pipeline(init, chunk, evaluate, schedule).
+    pipeline.Pipeline(init, chunk, evaluate, schedule).
 
   Raises:
     ValueError: bad PPO settings, or U E not divisible by num_minibatches.
   """
-  from swil_jax import train as train_lib
   pcfg = ppo_cfg or ppo_config(cfg)
   _check(pcfg)
   e, u = cfg.num_envs, pcfg.unroll_length
@@ -259,15 +260,15 @@ def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: imitation.ImitationRe
   disc_updates = max(1, round(batch / cfg.disc.update_every)) if imit.uses_updates else 0
   iters = max(1, round(cfg.log_every / batch))
   chunk_steps = iters * batch
-  sched = train_lib.Schedule(
+  sched = Schedule(
       num_envs=e, grad_updates=pcfg.num_epochs * pcfg.num_minibatches, iters_per_period=u,
       disc_updates=disc_updates, prefill_iters=0, periods_per_chunk=iters,
       num_chunks=max(1, math.ceil(cfg.total_steps / chunk_steps)),
       eval_every_chunks=max(1, round(cfg.eval_every / chunk_steps)),
-      checkpoint_every_chunks=train_lib.checkpoint_chunks(cfg.checkpoint_every, chunk_steps))
+      checkpoint_every_chunks=checkpoint_chunks(cfg.checkpoint_every, chunk_steps))
 
-  def ctx_for(sac_state: sac_lib.SACState) -> imitation.PolicyContext:
-    return imitation.PolicyContext(
+  def ctx_for(sac_state: sac_lib.SACState) -> PolicyContext:
+    return PolicyContext(
         log_prob=lambda o, a: sac_lib.policy_log_prob(nets, sac_state, o, a))
 
   def value(params: Any, normalizer: sac_lib.Normalizer, obs: jax.Array) -> jax.Array:
@@ -377,9 +378,8 @@ def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: imitation.ImitationRe
   def chunk(state: PPOState, expert: Transition) -> tuple[PPOState, dict]:
     state, ms = jax.lax.scan(lambda s, _: iteration(s, expert), state, None, length=iters)
     m = {k: jnp.mean(v) for k, v in ms.items()}
-    leaves = jax.tree.leaves((state.sac.policy_params, state.value_params, state.imitation))
-    m["nonfinite_params"] = sum(jnp.sum(~jnp.isfinite(x)) for x in leaves
-                                if jnp.issubdtype(x.dtype, jnp.floating))
+    m["nonfinite_params"] = count_nonfinite(
+        (state.sac.policy_params, state.value_params, state.imitation))
     return state, m
 
   def evaluate(state: PPOState, key: jax.Array) -> jax.Array:
@@ -387,4 +387,4 @@ def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: imitation.ImitationRe
     return rollout.evaluate(eval_env, policy, key, num_episodes=cfg.eval_episodes,
                             episode_length=cfg.env.episode_length)
 
-  return train_lib.Pipeline(init=init, chunk=chunk, evaluate=evaluate, schedule=sched)
+  return Pipeline(init=init, chunk=chunk, evaluate=evaluate, schedule=sched)

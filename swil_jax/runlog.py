@@ -31,6 +31,7 @@ import jax
 import numpy as np
 
 from swil_jax.checkpoint import DiskFull, free_bytes, is_disk_full, mb, state_bytes
+from swil_jax.config import ConfigError, config_from_dict
 
 
 def _versions() -> dict[str, str]:
@@ -161,9 +162,13 @@ def check_run_dir(out_dir: str, *, resume: bool) -> None:
 class RunDir:
   """Owns the files of one run directory."""
 
-  def __init__(self, out_dir: str, *, cfg: Any, seeds: int, resume: bool, wandb: bool = False):
+  def __init__(self, out_dir: str, *, cfg: Any, seeds: int, resume: bool, wandb: bool = False,
+               checked: bool = False):
+    """checked: `check_run_dir(out_dir, resume=resume)` already passed (train() runs it
+    before the env build, so a bad --out fails fast); else it runs here."""
     from swil_jax.checkpoint import Checkpointer
-    check_run_dir(out_dir, resume=resume)
+    if not checked:
+      check_run_dir(out_dir, resume=resume)
     self.path = Path(out_dir)
     self.state_bytes: Optional[int] = None   # one checkpoint's arrays; set by train()
     self.path.mkdir(parents=True, exist_ok=True)
@@ -186,7 +191,6 @@ class RunDir:
       try:
         import wandb as wandb_lib
       except ImportError:
-        from swil_jax.train import ConfigError
         raise ConfigError("--wandb was given but the wandb package is not installed "
                           "(pip install wandb)")
       self._wandb = wandb_lib.init(project="swil_jax", config=record, dir=str(self.path),
@@ -195,7 +199,6 @@ class RunDir:
   @staticmethod
   def _check_stored_config(cfg_path: Path, cfg: Any, seeds: int) -> None:
     """The stored config, with defaults for fields added since it was written, must be cfg."""
-    from swil_jax.train import ConfigError, config_from_dict
     try:
       stored = json.loads(cfg_path.read_text())
       stored_cfg = config_from_dict(stored["config"])

@@ -3,7 +3,7 @@
 Two layouts, chosen by `plan` from `TrainConfig.shard_seeds` / `shard_envs`:
 
 * **Seeds** (`shard_seeds`, the default when seeds % devices == 0): the seed-vmapped
-  program of `train.compile_pipeline` is jitted with `NamedSharding`s that split the
+  program of `compile_pipeline` is jitted with `NamedSharding`s that split the
   leading seed axis of the keys, the state and the outputs over a 1-D mesh
   ("seeds"); the expert data is replicated. GSPMD partitions the batched program
   along that axis, so each device runs seeds / devices seeds and no state crosses
@@ -71,85 +71,18 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
+from swil_jax import config as config_lib
+from swil_jax import offpolicy
+from swil_jax.config import ConfigError
+from swil_jax.pipeline import (  # noqa: F401  (ShardAxis: re-exported, it lived here)
+    Pipeline, PipelineBuilder, ShardAxis, TrainState)
+
 SEED_AXIS = "seeds"
 ENV_AXIS = "envs"
 MODES = ("single", "seeds", "envs")
 
 # Environment variables that make the CLI call jax.distributed.initialize().
 DISTRIBUTED_ENV = ("JAX_COORDINATOR_ADDRESS", "JAX_NUM_PROCESSES", "JAX_PROCESS_ID")
-
-
-# ----------------------------------------------------------------------------- inside a shard
-
-@dataclasses.dataclass(frozen=True)
-class ShardAxis:
-  """The mesh axis one program instance runs on (used inside `make_train`).
-
-  With `name=None` (the plain, unsharded program) every method is the identity, so
-  the hooks in `train.make_train` leave that program unchanged. With one shard the
-  collectives are skipped too (they are identities, but XLA fuses around them
-  differently, which changes float32 results in the last bit), so a one-device
-  `shard_map` run is the plain program bitwise.
-
-  Attributes:
-    name: mesh axis name bound by `shard_map` (or `vmap(axis_name=...)`), or None.
-    size: number of shards n on that axis (static).
-  """
-  name: Optional[str] = None
-  size: int = 1
-
-  def __post_init__(self):
-    if not isinstance(self.size, int) or self.size < 1:
-      raise ValueError(f"ShardAxis.size must be a positive integer, got {self.size!r}")
-    if self.name is None and self.size != 1:
-      raise ValueError(f"ShardAxis without a name must have size 1, got {self.size}")
-
-  @property
-  def reduce_axis(self) -> Optional[str]:
-    """The axis collectives run over: `name`, or None when there is one shard."""
-    return self.name if self.size > 1 else None
-
-  def local(self, total: int, what: str) -> int:
-    """total / n, the per-shard share of a size; raises if n does not divide it."""
-    if total % self.size:
-      raise ValueError(f"{what} ({total}) must be a multiple of the {self.size} devices of "
-                       f"the {self.name!r} mesh axis to shard it evenly")
-    return total // self.size
-
-  def index(self) -> jax.Array:
-    """int32 scalar: this shard's position on the axis (0 when unsharded)."""
-    if self.name is None:
-      return jnp.zeros((), jnp.int32)
-    return jax.lax.axis_index(self.name)
-
-  def key(self, key: jax.Array) -> jax.Array:
-    """This shard's own PRNG stream: `key` folded with the shard index.
-
-    With one shard (or unsharded) the key is returned as is, so a one-device
-    sharded run draws the same numbers as the plain run.
-    """
-    if self.size == 1:
-      return key
-    return jax.random.fold_in(key, self.index())
-
-  def gather(self, tree: Any) -> Any:
-    """Concatenates every leaf's leading axis over the shards, in shard order."""
-    if self.reduce_axis is None:
-      return tree
-    return jax.tree.map(lambda x: jax.lax.all_gather(x, self.name, axis=0, tiled=True), tree)
-
-  def own(self, x: jax.Array) -> jax.Array:
-    """This shard's block of a gathered leading axis: [n * m, ...] -> [m, ...]."""
-    if self.reduce_axis is None:
-      return x
-    m = self.local(x.shape[0], "gathered leading axis")
-    return jax.lax.dynamic_slice_in_dim(x, self.index() * m, m, axis=0)
-
-  def mean(self, tree: Any) -> Any:
-    """Mean of every leaf over the shards (pmean); identity when unsharded."""
-    if self.reduce_axis is None:
-      return tree
-    return jax.tree.map(lambda x: jax.lax.pmean(x, self.name), tree)
 
 
 # ----------------------------------------------------------------------------- hosts
@@ -302,13 +235,33 @@ class Layout:
     return jax.tree.map(lambda s, sub: put(sub, s), shardings, state,
                         is_leaf=lambda x: isinstance(x, NamedSharding))
 
-  def pipeline(self, cfg: Any, env: Any, eval_env: Any, imit: Any) -> Any:
-    """The compiled `train.Pipeline` of this layout (keys [S], state, metrics)."""
-    from swil_jax import train as train_lib
+  def pipeline(self, cfg: Any, env: Any, eval_env: Any, imit: Any, *,
+               build: PipelineBuilder = offpolicy.make_train) -> Pipeline:
+    """The compiled Pipeline of this layout (keys [S], state, metrics).
+
+    build: the learner, make_pipeline(cfg, env, eval_env, imit, axis_name=, axis_size=)
+      -> a one-seed Pipeline; the "envs" layout passes the axis (its state must be a
+      `pipeline.TrainState`).
+    """
     if self.mode == "envs":
-      return make_env_sharded_pipeline(cfg, env, eval_env, imit, self.mesh)
-    return train_lib.compile_pipeline(train_lib.make_train(cfg, env, eval_env, imit),
-                                      mesh=self.mesh if self.mode == "seeds" else None)
+      return make_env_sharded_pipeline(cfg, env, eval_env, imit, self.mesh, build=build)
+    return compile_pipeline(build(cfg, env, eval_env, imit),
+                            mesh=self.mesh if self.mode == "seeds" else None)
+
+
+def compile_pipeline(p: Pipeline, *, mesh: Optional[Mesh] = None) -> Pipeline:
+  """jit(vmap(.)) over a leading seed axis; the expert data is shared (not vmapped).
+
+  mesh: a 1-D "seeds" mesh to split the seed axis over its devices (keys, state and
+  outputs sharded, expert replicated); None: one device.
+  """
+  if mesh is not None:
+    return jit_seed_sharded(p, mesh)
+  return Pipeline(
+      init=jax.jit(jax.vmap(p.init, in_axes=(0, None))),
+      chunk=jax.jit(jax.vmap(p.chunk, in_axes=(0, None)), donate_argnums=0),
+      evaluate=jax.jit(jax.vmap(p.evaluate, in_axes=(0, 0))),
+      schedule=p.schedule)
 
 
 def plan(cfg: Any, *, seeds: int, devices: Optional[Sequence[jax.Device]] = None,
@@ -317,7 +270,7 @@ def plan(cfg: Any, *, seeds: int, devices: Optional[Sequence[jax.Device]] = None
 
   Args:
     cfg: TrainConfig (uses shard_envs, shard_seeds, num_envs, buffer_size,
-      sac.batch_size, disc.batch_size, reward.num_atoms).
+      sac.batch_size and the algorithm's update batch, config.update_batch_size).
     seeds: S, seeds vmapped together.
     devices: devices to use (default `jax.devices()`, global over hosts).
     verbose: print a note to stderr when seed sharding falls back to one device.
@@ -327,18 +280,18 @@ def plan(cfg: Any, *, seeds: int, devices: Optional[Sequence[jax.Device]] = None
     S % devices == 0; "single" otherwise (one device, the plain program).
 
   Raises:
-    train.ConfigError: shard_envs with sizes the device count does not divide, or a
+    config.ConfigError: shard_envs with sizes the device count does not divide, or a
       multi-process run that would fall back to one device.
   """
-  from swil_jax.train import ConfigError
   devices = list(jax.devices() if devices is None else devices)
   n = len(devices)
   if cfg.shard_envs:
     sizes = {"num_envs": cfg.num_envs, "buffer_size": cfg.buffer_size,
              "sac.batch_size": cfg.sac.batch_size}
-    if cfg.algo != "sac":
-      sizes["the imitation update batch (max(disc.batch_size, reward.num_atoms))"] = max(
-          cfg.disc.batch_size, cfg.reward.num_atoms)
+    update_batch = config_lib.update_batch_size(cfg.algo, cfg)
+    if update_batch:
+      sizes[f"the imitation update batch ({config_lib.update_batch_formula(cfg.algo)})"] = (
+          update_batch)
     bad = [f"{k} ({v})" for k, v in sizes.items() if v % n]
     if bad:
       raise ConfigError(f"shard_envs over {n} devices needs multiples of {n}: "
@@ -360,14 +313,13 @@ def plan(cfg: Any, *, seeds: int, devices: Optional[Sequence[jax.Device]] = None
 
 # ----------------------------------------------------------------------------- seed layout
 
-def jit_seed_sharded(p: Any, mesh: Mesh) -> Any:
+def jit_seed_sharded(p: Pipeline, mesh: Mesh) -> Pipeline:
   """jit(vmap(.)) of a one-seed Pipeline with the seed axis split over `mesh`.
 
   Keys, state and per-seed outputs are sharded on their leading (seed) axis; the
   expert data is replicated; metrics and eval returns come back replicated so that
   every host can read them.
   """
-  from swil_jax.train import Pipeline
   seeds, rep = NamedSharding(mesh, P(SEED_AXIS)), NamedSharding(mesh, P())
   init = jax.jit(jax.vmap(p.init, in_axes=(0, None)), in_shardings=(seeds, rep),
                  out_shardings=seeds)
@@ -392,7 +344,6 @@ def _placing(fn: Callable, shardings: tuple) -> Callable:
 
 def env_state_specs() -> Any:
   """PartitionSpec prefix of the global env-sharded TrainState (see module docstring)."""
-  from swil_jax.train import TrainState
   split = P(None, ENV_AXIS)
   return TrainState(env_state=split, replay=split, sac=P(), imitation=P(), key=P(),
                     env_steps=P())
@@ -422,27 +373,28 @@ def _shard_map(f: Callable, mesh: Mesh, in_specs: Any, out_specs: Any) -> Callab
 
 
 def make_env_sharded_pipeline(cfg: Any, env: Any, eval_env: Any, imit: Any, mesh: Mesh,
-                              *, axis_name: str = ENV_AXIS) -> Any:
+                              *, axis_name: str = ENV_AXIS,
+                              build: PipelineBuilder = offpolicy.make_train) -> Pipeline:
   """The Pipeline of the env layout: each seed's envs split over `mesh`'s one axis.
 
   Args:
     cfg: TrainConfig; num_envs, buffer_size, sac.batch_size and the imitation update
       batch must be multiples of the device count n.
-    env, eval_env, imit: as for `train.make_train`.
+    env, eval_env, imit: as for `offpolicy.make_train`.
     mesh: a 1-D mesh (`make_mesh(ENV_AXIS)`).
     axis_name: the mesh's axis name.
+    build: the learner (`Layout.pipeline`).
 
   Returns:
-    train.Pipeline whose init(keys [S], expert) -> state in the global layout,
+    Pipeline whose init(keys [S], expert) -> state in the global layout,
     chunk(state, expert) -> (state, metrics [S] replicated) and
     evaluate(state, keys [S]) -> returns [S, eval_episodes] (replicated).
   """
-  from swil_jax import train as train_lib
   if mesh.axis_names != (axis_name,):
     raise ValueError(f"make_env_sharded_pipeline needs a 1-D mesh with axis {axis_name!r}, "
                      f"got axes {mesh.axis_names}")
   n = mesh.size
-  local = train_lib.make_train(cfg, env, eval_env, imit, axis_name=axis_name, axis_size=n)
+  local = build(cfg, env, eval_env, imit, axis_name=axis_name, axis_size=n)
   init_v = jax.vmap(local.init, in_axes=(0, None))
   chunk_v = jax.vmap(local.chunk, in_axes=(0, None))
   specs = env_state_specs()
@@ -462,5 +414,5 @@ def make_env_sharded_pipeline(cfg: Any, env: Any, eval_env: Any, imit: Any, mesh
                   donate_argnums=0)
   evaluate = jax.jit(jax.vmap(local.evaluate, in_axes=(0, 0)), in_shardings=(shardings, rep),
                      out_shardings=rep)
-  return train_lib.Pipeline(init=_placing(init, (rep, rep)), chunk=chunk,
+  return Pipeline(init=_placing(init, (rep, rep)), chunk=chunk,
                             evaluate=_placing(evaluate, (None, rep)), schedule=local.schedule)

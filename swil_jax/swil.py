@@ -31,8 +31,9 @@ import flax
 import jax
 import jax.numpy as jnp
 
-from swil_jax import discriminator, imitation, reward as sw, spaces
-from swil_jax.imitation import PolicyContext
+from swil_jax import discriminator, reward as sw, spaces
+from swil_jax import imitation_reward as imitation
+from swil_jax.imitation_reward import PolicyContext
 from swil_jax.types import Transition
 
 
@@ -142,5 +143,3 @@ def make_swil(cfg: Any, obs_size: int, action_size: int) -> imitation.ImitationR
                                    reward=reward, relabel=rcfg.relabel,
                                    update_batch_size=batch)
 
-
-imitation.register("swil", make_swil)

@@ -1,21 +1,15 @@
-"""Wiring of the whole pipeline into scan-compiled steps, the `train()` API and the CLI.
+"""The algorithm table, the host loop (`train()`) and the CLI (`python -m swil_jax.train`).
 
-Data flow of one *iteration* (all E envs step once):
-  policy acts -> envs step -> imitation.observe (per-env online reward state) ->
-  replay insert -> G = round(E * utd_ratio) SAC updates, each on a replay batch
-  relabelled by the imitation reward.
-A *period* is P iterations followed by D projection-net/discriminator updates, with
-P * E / D ~= DiscConfig.update_every env steps. A *chunk* is a `lax.scan` over
-periods covering `log_every` env steps; it is the one jitted (and seed-vmapped)
-training function. The host loop only logs, evaluates and checkpoints between
-chunks. Before the first chunk, a prefill scan fills the buffer with
-`learning_starts` uniformly random actions, then runs one period's discriminator
-updates so that the reward has atoms.
+The compiled step is the learner's (swil_jax/offpolicy.py for SAC-based algorithms,
+swil_jax/ppo.py and swil_jax/bc.py for their own): a `pipeline.Pipeline` of init, chunk
+and evaluate, placed on devices by swil_jax/sharding.py. The host loop here runs one
+chunk after another and, between chunks, flattens metrics, checks for divergence,
+evaluates, logs (swil_jax/runlog.py) and checkpoints. docs/architecture.md has the
+layers; the names other code used to import from here are re-exported below.
 """
 import argparse
 import dataclasses
 import json
-import math
 import os
 import sys
 import time
@@ -23,244 +17,42 @@ import typing
 from pathlib import Path
 from typing import Any, Callable, NamedTuple, Optional, Sequence
 
-import flax
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from swil_jax import bc
 from swil_jax import config as config_lib
+from swil_jax import demos as demos_lib
 from swil_jax import imitation as imitation_lib
+from swil_jax import ppo
 from swil_jax import preempt
-from swil_jax import replay as replay_lib
 from swil_jax import rollout
-from swil_jax import sac as sac_lib
 from swil_jax import sharding
-from swil_jax.config import TrainConfig
+# Re-exported: the names this module owned before the contracts moved down.
+from swil_jax.config import (  # noqa: F401
+    PRESETS, ConfigError, TrainConfig, config_from_dict)
+from swil_jax.config import merge as _merge  # noqa: F401
+from swil_jax.offpolicy import make_train  # noqa: F401
+from swil_jax.pipeline import (  # noqa: F401
+    Pipeline, Schedule, TrainState, checkpoint_chunks, make_schedule)
+from swil_jax.sharding import compile_pipeline  # noqa: F401
 from swil_jax.types import Transition
 
 DATA_DIR = Path(os.environ.get("SWIL_DATA", Path(__file__).resolve().parent.parent / "data"))
 
 
-class ConfigError(ValueError):
-  """A bad configuration or command line, raised before anything is compiled."""
+def validate(cfg: TrainConfig, *, seeds: int = 1, devices: Optional[Sequence[Any]] = None,
+             verbose: bool = False) -> sharding.Layout:
+  """Checks a run without compiling anything; returns its device layout.
 
-
-@flax.struct.dataclass
-class TrainState:
-  env_state: Any
-  replay: replay_lib.ReplayState
-  sac: sac_lib.SACState
-  imitation: Any
-  key: jax.Array
-  env_steps: jax.Array   # int32, env steps taken (all envs)
-
-
-@dataclasses.dataclass(frozen=True)
-class Schedule:
-  """Static loop sizes derived from a TrainConfig (see module docstring)."""
-  num_envs: int
-  grad_updates: int          # G, SAC updates per iteration
-  iters_per_period: int      # P
-  disc_updates: int          # D, per period
-  prefill_iters: int
-  periods_per_chunk: int
-  num_chunks: int
-  eval_every_chunks: int
-  checkpoint_every_chunks: int
-
-  @property
-  def chunk_env_steps(self) -> int:
-    return self.periods_per_chunk * self.iters_per_period * self.num_envs
-
-  @property
-  def prefill_env_steps(self) -> int:
-    return self.prefill_iters * self.num_envs
-
-  @property
-  def total_env_steps(self) -> int:
-    return self.prefill_env_steps + self.num_chunks * self.chunk_env_steps
-
-
-def checkpoint_chunks(checkpoint_every: int, chunk_steps: int) -> int:
-  """Chunks between checkpoints; 0 = never (checkpoint_every == 0: not even the final one)."""
-  return max(1, round(checkpoint_every / chunk_steps)) if checkpoint_every else 0
-
-
-def make_schedule(cfg: TrainConfig, uses_updates: bool = True) -> Schedule:
-  e = cfg.num_envs
-  g = max(1, round(e * cfg.utd_ratio))
-  if uses_updates:
-    p = max(1, round(cfg.disc.update_every / e))
-    d = max(1, round(p * e / cfg.disc.update_every))
-  else:
-    p, d = 1, 0
-  period_steps = p * e
-  per_chunk = max(1, round(cfg.log_every / period_steps))
-  chunk_steps = per_chunk * period_steps
-  prefill = math.ceil(cfg.learning_starts / e)
-  chunks = max(1, math.ceil((cfg.total_steps - prefill * e) / chunk_steps))
-  return Schedule(num_envs=e, grad_updates=g, iters_per_period=p, disc_updates=d,
-                  prefill_iters=prefill, periods_per_chunk=per_chunk, num_chunks=chunks,
-                  eval_every_chunks=max(1, round(cfg.eval_every / chunk_steps)),
-                  checkpoint_every_chunks=checkpoint_chunks(cfg.checkpoint_every, chunk_steps))
-
-
-# ----------------------------------------------------------------------------- validation
-
-def _fields(cls) -> dict[str, dataclasses.Field]:
-  return {f.name: f for f in dataclasses.fields(cls)}
-
-
-def config_from_dict(d: dict[str, Any], base: Optional[TrainConfig] = None) -> TrainConfig:
-  """Builds a TrainConfig from a nested dict; unknown keys raise ConfigError."""
-  return _replace_nested(base or TrainConfig(), d, "")
-
-
-def _replace_nested(obj: Any, d: dict[str, Any], prefix: str) -> Any:
-  fields = _fields(type(obj))
-  hints = typing.get_type_hints(type(obj))
-  changes = {}
-  for k, v in d.items():
-    if k not in fields:
-      raise ConfigError(f"unknown config key {prefix + k!r}; valid keys here: "
-                        f"{', '.join(sorted(fields))}")
-    cur = getattr(obj, k)
-    if dataclasses.is_dataclass(cur):
-      if not isinstance(v, dict):
-        raise ConfigError(f"config key {prefix + k!r} must be a mapping, got {v!r}")
-      changes[k] = _replace_nested(cur, v, prefix + k + ".")
-    else:
-      changes[k] = _coerce(v, hints[k], prefix + k)
-  return dataclasses.replace(obj, **changes)
-
-
-def _coerce(v: Any, hint: Any, name: str) -> Any:
-  origin = typing.get_origin(hint)
-  args = typing.get_args(hint)
-  if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
-    if v is None or (isinstance(v, str) and v.lower() in ("none", "null", "")):
-      return None
-    hint = next(a for a in args if a is not type(None))
-    origin, args = typing.get_origin(hint), typing.get_args(hint)
-  try:
-    if origin is tuple:
-      if isinstance(v, str):
-        v = [x for x in v.replace("[", "").replace("]", "").split(",") if x.strip()]
-      return tuple(args[0](x) for x in v)
-    if hint is bool:
-      if isinstance(v, str):
-        if v.lower() in ("true", "1", "yes"):
-          return True
-        if v.lower() in ("false", "0", "no"):
-          return False
-        raise ValueError(v)
-      return bool(v)
-    if hint is int:
-      f = float(v)
-      if isinstance(v, bool) or not f.is_integer():
-        raise ValueError(v)
-      return int(f)
-    if hint is float:
-      return float(v)
-    if hint is str:
-      return str(v)
-  except (TypeError, ValueError):
-    raise ConfigError(f"config key {name!r}: cannot read {v!r} as {getattr(hint, '__name__', hint)}")
-  return v
-
-
-def validate(cfg: TrainConfig, *, seeds: int = 1, devices: Optional[Sequence[Any]] = None
-             ) -> None:
-  """Checks a config without compiling anything. Raises ConfigError naming the field.
-
-  devices: what `train` will spread over (default jax.devices()); only looked at when
-  cfg.shard_envs, whose size rules live in swil_jax/sharding.py.
+  `config.validate` (every config field), then `sharding.plan` (shard_envs sizes that
+  must split over `devices`, default jax.devices(); multi-process rules). Raises
+  ConfigError naming the field. train() calls this once, before anything is built.
+  verbose: print plan's note when seed sharding falls back to one device.
   """
-  def need(ok: bool, msg: str):
-    if not ok:
-      raise ConfigError(msg)
-
-  need(cfg.env.name in config_lib.ENV_NAMES,
-       f"unknown env {cfg.env.name!r}; valid: {', '.join(config_lib.ENV_NAMES)}")
-  need(cfg.env.backend in config_lib.BACKENDS,
-       f"unknown backend {cfg.env.backend!r}; valid: {', '.join(config_lib.BACKENDS)}")
-  algos = imitation_lib.algorithms()
-  need(cfg.algo in algos, f"unknown algo {cfg.algo!r}; valid: {', '.join(algos)}")
-  need(cfg.reward.space in config_lib.SPACES,
-       f"unknown reward.space {cfg.reward.space!r}; valid: {', '.join(config_lib.SPACES)}")
-  need(cfg.disc.loss in config_lib.DISC_LOSSES,
-       f"unknown disc.loss {cfg.disc.loss!r}; valid: {', '.join(config_lib.DISC_LOSSES)}")
-  need(cfg.reward.rule in config_lib.REWARD_RULES,
-       f"unknown reward.rule {cfg.reward.rule!r}; valid: {', '.join(config_lib.REWARD_RULES)}")
-  need(cfg.reward.form in config_lib.REWARD_FORMS,
-       f"unknown reward.form {cfg.reward.form!r}; valid: {', '.join(config_lib.REWARD_FORMS)}")
-  need(cfg.reward.atom_weight in config_lib.ATOM_WEIGHTS,
-       f"unknown reward.atom_weight {cfg.reward.atom_weight!r}; valid: "
-       f"{', '.join(config_lib.ATOM_WEIGHTS)}")
-  need(cfg.disc.expert_label in (0, 1),
-       f"disc.expert_label must be 0 or 1, got {cfg.disc.expert_label!r}")
-  need(not cfg.reward.absorbing or cfg.sac.discount < 1.0,
-       f"reward.absorbing needs sac.discount < 1 (the absorbing tail is r_abs / (1 - gamma)), "
-       f"got {cfg.sac.discount}")
-  from swil_jax.discriminator import _ACTIVATIONS
-  need(cfg.disc.activation in _ACTIVATIONS,
-       f"unknown disc.activation {cfg.disc.activation!r}; valid: {', '.join(_ACTIVATIONS)}")
-  need(isinstance(seeds, int) and seeds >= 1, f"seeds must be a positive integer, got {seeds!r}")
-  positive = {
-      "num_envs": cfg.num_envs, "total_steps": cfg.total_steps, "buffer_size": cfg.buffer_size,
-      "eval_episodes": cfg.eval_episodes, "log_every": cfg.log_every,
-      "eval_every": cfg.eval_every,
-      "keep_checkpoints": cfg.keep_checkpoints, "num_demos": cfg.num_demos,
-      "subsample": cfg.subsample, "env.episode_length": cfg.env.episode_length,
-      "env.action_repeat": cfg.env.action_repeat, "sac.batch_size": cfg.sac.batch_size,
-      "disc.num_slices": cfg.disc.num_slices, "disc.update_every": cfg.disc.update_every,
-      "disc.batch_size": cfg.disc.batch_size, "reward.num_atoms": cfg.reward.num_atoms,
-      "reward.num_cached": cfg.reward.num_cached, "sac.policy_delay": cfg.sac.policy_delay,
-  }
-  for name, v in positive.items():
-    need(isinstance(v, int) and v >= 1, f"{name} must be a positive integer, got {v!r}")
-  for name, v in {"utd_ratio": cfg.utd_ratio, "sac.policy_lr": cfg.sac.policy_lr,
-                  "sac.q_lr": cfg.sac.q_lr,
-                  "sac.alpha_lr": cfg.sac.q_lr if cfg.sac.alpha_lr is None else cfg.sac.alpha_lr,
-                  "sac.init_alpha": cfg.sac.init_alpha, "disc.learning_rate": cfg.disc.learning_rate,
-                  "sac.reward_scale": abs(cfg.sac.reward_scale)}.items():
-    need(math.isfinite(v) and v > 0, f"{name} must be a positive number, got {v!r}")
-  need(isinstance(cfg.checkpoint_every, int) and cfg.checkpoint_every >= 0,
-       f"checkpoint_every must be a non-negative integer (0 = no checkpoints), got "
-       f"{cfg.checkpoint_every!r}")
-  need(cfg.learning_starts >= 0, f"learning_starts must be >= 0, got {cfg.learning_starts}")
-  need(0.0 <= cfg.sac.discount <= 1.0, f"sac.discount must be in [0, 1], got {cfg.sac.discount}")
-  need(0.0 < cfg.sac.tau <= 1.0, f"sac.tau must be in (0, 1], got {cfg.sac.tau}")
-  need(cfg.disc.gradient_penalty >= 0.0,
-       f"disc.gradient_penalty must be >= 0, got {cfg.disc.gradient_penalty}")
-  need(all(h >= 1 for h in cfg.disc.hidden + cfg.sac.policy_hidden + cfg.sac.q_hidden),
-       "hidden layer sizes must be positive")
-  if cfg.algo in ("gail-ppo", "bc"):
-    return  # no replay buffer / prefill; their learners validate their own settings
-  need(cfg.buffer_size >= cfg.num_envs,
-       f"buffer_size ({cfg.buffer_size}) must hold one step of all envs (num_envs={cfg.num_envs})")
-  prefill = math.ceil(cfg.learning_starts / cfg.num_envs) * cfg.num_envs
-  need(cfg.sac.batch_size <= cfg.buffer_size,
-       f"sac.batch_size ({cfg.sac.batch_size}) is larger than buffer_size ({cfg.buffer_size})")
-  need(max(cfg.sac.batch_size, cfg.disc.batch_size, cfg.reward.num_atoms) <= max(prefill, 1)
-       or cfg.algo == "sac" and cfg.sac.batch_size <= max(prefill, 1),
-       f"learning_starts ({cfg.learning_starts}) must fill at least one batch: sac.batch_size="
-       f"{cfg.sac.batch_size}, disc.batch_size={cfg.disc.batch_size}, "
-       f"reward.num_atoms={cfg.reward.num_atoms}")
-  need(cfg.total_steps > prefill,
-       f"total_steps ({cfg.total_steps}) must exceed the prefill of learning_starts ({prefill})")
-  if cfg.algo != "sac":
-    update_batch = max(cfg.disc.batch_size, cfg.reward.num_atoms)
-    need(update_batch <= cfg.buffer_size,
-         f"the imitation update batch max(disc.batch_size, reward.num_atoms) = {update_batch} "
-         f"is larger than buffer_size ({cfg.buffer_size})")
-  need(math.isfinite(cfg.reward.scale), f"reward.scale must be finite, got {cfg.reward.scale!r}")
-  need(math.isfinite(cfg.sac.target_entropy_scale),
-       f"sac.target_entropy_scale must be finite, got {cfg.sac.target_entropy_scale!r}")
-  if getattr(cfg, "shard_envs", False):  # num_envs etc. must split evenly over the devices
-    from swil_jax import sharding
-    sharding.plan(cfg, seeds=seeds, devices=devices, verbose=False)
-  need(cfg.sac.batch_size <= cfg.buffer_size, "sac.batch_size larger than buffer_size")
+  config_lib.validate(cfg, seeds=seeds)
+  return sharding.plan(cfg, seeds=seeds, devices=devices, verbose=verbose)
 
 
 # ----------------------------------------------------------------------------- demos
@@ -285,7 +77,6 @@ def read_demos(cfg: TrainConfig) -> Optional[DemoFile]:
   another env, or too few episodes. The obs/action sizes are checked by `load_expert`
   once the env is built. Returns None for SAC without a demo directory.
   """
-  from swil_jax import demos as demos_lib
   directory = cfg.demos or str(DATA_DIR / cfg.env.name)
   if cfg.algo == "sac" and cfg.demos is None and not os.path.isdir(directory):
     return None
@@ -301,7 +92,6 @@ def read_demos(cfg: TrainConfig) -> Optional[DemoFile]:
 def load_expert(cfg: TrainConfig, obs_size: int, action_size: int, *,
                 demos: Optional[DemoFile] = None) -> ExpertData:
   """Loads (unless `demos` is given) and validates demos against the env's sizes."""
-  from swil_jax import demos as demos_lib
   if demos is None:
     demos = read_demos(cfg)
   if demos is None:
@@ -321,157 +111,6 @@ def load_expert(cfg: TrainConfig, obs_size: int, action_size: int, *,
                                 f"{cfg.env.name} ({cfg.env.backend}) has {want}")
   return ExpertData(jax.tree.map(jnp.asarray, demos.selected), float(d.metadata["return_mean"]),
                     demos.directory)
-
-
-# ----------------------------------------------------------------------------- the step
-
-class Pipeline(NamedTuple):
-  """The compiled-once functions of one run (each vmapped over seeds)."""
-  init: Callable[[jax.Array, Transition], TrainState]
-  chunk: Callable[[TrainState, Transition], tuple[TrainState, dict]]
-  evaluate: Callable[[TrainState, jax.Array], jax.Array]
-  schedule: Schedule
-
-
-def _mean_metrics(m: dict) -> dict:
-  return {k: jnp.mean(v) for k, v in m.items()}
-
-
-def make_train(cfg: TrainConfig, env: Any, eval_env: Any, imit: imitation_lib.ImitationReward,
-               *, axis_name: Optional[str] = None, axis_size: int = 1) -> Pipeline:
-  """Wires the stages into (init, chunk, evaluate) for ONE seed; callers vmap.
-
-  axis_name, axis_size: env sharding (swil_jax/sharding.py, under shard_map over
-  `axis_size` devices): this instance then steps num_envs / axis_size envs into its
-  own buffer_size / axis_size replay shard and samples sac.batch_size / axis_size per
-  SAC step (gradients pmean'd); fresh transitions and imitation-update samples are
-  all-gathered so the normalizer and the imitation state see all of them. None: the
-  plain one-device program.
-  """
-  obs_size, action_size = rollout.obs_size(env), rollout.action_size(env)
-  nets = sac_lib.make_networks(obs_size, action_size, cfg.sac)
-  sched = make_schedule(cfg, imit.uses_updates)
-  e = cfg.num_envs
-  # --- env-sharding hook (swil_jax/sharding.py); identities when axis_name is None.
-  shard = sharding.ShardAxis(axis_name, axis_size)
-  e_local = shard.local(e, "num_envs")
-  batch_local = shard.local(cfg.sac.batch_size, "sac.batch_size")
-  capacity = shard.local(cfg.buffer_size, "buffer_size")
-  update_local = (shard.local(imit.update_batch_size, "the imitation update batch")
-                  if sched.disc_updates else 0)
-  # ---
-
-  def ctx_for(sac_state) -> imitation_lib.PolicyContext:
-    return imitation_lib.PolicyContext(
-        log_prob=lambda o, a: sac_lib.policy_log_prob(nets, sac_state, o, a))
-
-  def collect(state: TrainState, key: jax.Array, random_actions: bool) -> tuple[TrainState, Transition]:
-    obs = state.env_state.obs
-    if random_actions:
-      action = jax.random.uniform(shard.key(key), (e_local, action_size), minval=-1.0, maxval=1.0)
-    else:
-      action = sac_lib.act(nets, state.sac, obs, shard.key(key), deterministic=False)
-    env_state, fresh = rollout.step(env, state.env_state, action)
-    everyone = shard.gather(fresh)   # all envs' transitions (== fresh when unsharded)
-    imit_state, stored = imit.observe(state.imitation, everyone, ctx_for(state.sac))
-    sac_state = sac_lib.update_normalizer(state.sac, everyone.observation)
-    buffer = replay_lib.insert(state.replay, fresh._replace(reward=shard.own(stored)))
-    return state.replace(env_state=env_state, replay=buffer, sac=sac_state, imitation=imit_state,
-                         env_steps=state.env_steps + e), everyone
-
-  def sac_updates(state: TrainState, key: jax.Array) -> tuple[TrainState, dict]:
-    def one(sac_state, k):
-      k_batch, k_update = jax.random.split(k)
-      batch = replay_lib.sample(state.replay, shard.key(k_batch), batch_local)
-      if imit.relabel:
-        batch = batch._replace(reward=imit.reward(state.imitation, batch, ctx_for(sac_state)))
-      sac_state, m = sac_lib.update(nets, sac_state, batch, shard.key(k_update), cfg.sac,
-                                    axis_name=shard.reduce_axis)
-      r = shard.gather(batch.reward)
-      m = dict(m, reward_mean=jnp.mean(r), reward_std=jnp.std(r),
-               reward_min=jnp.min(r), reward_max=jnp.max(r))
-      return sac_state, m
-    sac_state, ms = jax.lax.scan(one, state.sac, jax.random.split(key, sched.grad_updates))
-    return state.replace(sac=sac_state), _mean_metrics(ms)
-
-  def disc_updates(state: TrainState, expert: Transition, key: jax.Array) -> tuple[TrainState, dict]:
-    from swil_jax import demos as demos_lib
-    ctx = ctx_for(state.sac)
-
-    def one(imit_state, k):
-      k_p, k_e, k_u = jax.random.split(k, 3)
-      policy = shard.gather(replay_lib.sample(state.replay, shard.key(k_p), update_local))
-      demo = demos_lib.sample_expert(expert, k_e, imit.update_batch_size)
-      return imit.update(imit_state, policy, demo, k_u, ctx)
-    imit_state, ms = jax.lax.scan(one, state.imitation, jax.random.split(key, sched.disc_updates))
-    return state.replace(imitation=imit_state), _mean_metrics(ms)
-
-  def iteration(state: TrainState, _) -> tuple[TrainState, dict]:
-    key, k_act, k_sac = jax.random.split(state.key, 3)
-    state, fresh = collect(state.replace(key=key), k_act, random_actions=False)
-    state, m = sac_updates(state, k_sac)
-    m["train_env_reward"] = jnp.mean(fresh.reward)   # ground-truth reward while training
-    return state, m
-
-  def period(state: TrainState, expert: Transition) -> tuple[TrainState, dict]:
-    state, ms = jax.lax.scan(iteration, state, None, length=sched.iters_per_period)
-    m = _mean_metrics(ms)
-    if sched.disc_updates:
-      key, k_disc = jax.random.split(state.key)
-      state, md = disc_updates(state.replace(key=key), expert, k_disc)
-      m.update(md)
-    return state, m
-
-  def init(key: jax.Array, expert: Transition) -> TrainState:
-    k_env, k_sac, k_imit, k_prefill, key = jax.random.split(key, 5)
-    env_state = rollout.reset(env, shard.key(k_env), e_local)
-    example = jax.tree.map(lambda x: x[0],
-                           rollout.step(env, env_state, jnp.zeros((e_local, action_size)))[1])
-    state = TrainState(env_state=env_state,
-                       replay=replay_lib.init(capacity, example),
-                       sac=sac_lib.init(nets, k_sac, cfg.sac),
-                       imitation=imit.init(k_imit, expert),
-                       key=key, env_steps=jnp.zeros((), jnp.int32))
-
-    def prefill_one(s, k):
-      return collect(s, k, random_actions=True)[0], None
-    state, _ = jax.lax.scan(prefill_one, state, jax.random.split(k_prefill, sched.prefill_iters))
-    if sched.disc_updates:
-      key, k_disc = jax.random.split(state.key)
-      state, _ = disc_updates(state.replace(key=key), expert, k_disc)
-    return state
-
-  def chunk(state: TrainState, expert: Transition) -> tuple[TrainState, dict]:
-    state, ms = jax.lax.scan(lambda s, _: period(s, expert), state, None,
-                             length=sched.periods_per_chunk)
-    m = _mean_metrics(ms)
-    leaves = jax.tree.leaves((state.sac, state.imitation))
-    m["nonfinite_params"] = sum(jnp.sum(~jnp.isfinite(x)) for x in leaves
-                                if jnp.issubdtype(x.dtype, jnp.floating))
-    return state, m
-
-  def evaluate(state: TrainState, key: jax.Array) -> jax.Array:
-    policy = lambda obs: sac_lib.act(nets, state.sac, obs, key, deterministic=True)
-    returns = rollout.evaluate(eval_env, policy, key, num_episodes=cfg.eval_episodes,
-                               episode_length=cfg.env.episode_length)
-    return returns[0] if isinstance(returns, tuple) else returns
-
-  return Pipeline(init=init, chunk=chunk, evaluate=evaluate, schedule=sched)
-
-
-def compile_pipeline(p: Pipeline, *, mesh: Optional[jax.sharding.Mesh] = None) -> Pipeline:
-  """jit(vmap(.)) over a leading seed axis; the expert data is shared (not vmapped).
-
-  mesh: a 1-D "seeds" mesh (swil_jax/sharding.py) to split the seed axis over its
-  devices (keys, state and outputs sharded, expert replicated); None: one device.
-  """
-  if mesh is not None:
-    return sharding.jit_seed_sharded(p, mesh)
-  return Pipeline(
-      init=jax.jit(jax.vmap(p.init, in_axes=(0, None))),
-      chunk=jax.jit(jax.vmap(p.chunk, in_axes=(0, None)), donate_argnums=0),
-      evaluate=jax.jit(jax.vmap(p.evaluate, in_axes=(0, 0))),
-      schedule=p.schedule)
 
 
 # ----------------------------------------------------------------------------- train()
@@ -496,19 +135,12 @@ def _seed_keys(seed: int, seeds: int) -> tuple[jax.Array, jax.Array]:
           jnp.stack([jax.random.fold_in(k, 1) for k in base]))
 
 
-def _ppo_pipeline():
-  from swil_jax import ppo
-  return ppo.make_pipeline
-
-
-def _bc_pipeline():
-  from swil_jax import bc
-  return bc.make_pipeline
-
-
-# Algorithms with their own learner instead of SAC's scan (make_pipeline factories).
-ON_POLICY: dict[str, Callable[[], Callable[..., Pipeline]]] = {
-    "gail-ppo": _ppo_pipeline, "bc": _bc_pipeline}
+# The algorithm table: algorithms with their own learner instead of SAC's scan
+# (swil_jax/offpolicy.py, the default), by make_pipeline factory; the reward of every
+# algorithm comes from swil_jax/imitation.py.
+ON_POLICY: dict[str, Callable[..., Pipeline]] = {
+    "gail-ppo": ppo.make_pipeline, "bc": bc.make_pipeline}
+assert tuple(ON_POLICY) == config_lib.OWN_LEARNER
 
 
 def train(cfg: TrainConfig, *, seeds: int = 1, out_dir: Optional[str] = None,
@@ -547,8 +179,8 @@ def train(cfg: TrainConfig, *, seeds: int = 1, out_dir: Optional[str] = None,
 def _train_impl(cfg: TrainConfig, *, seeds: int, out_dir: Optional[str], resume: bool,
                 progress: bool, stop_after_chunks: Optional[int], wandb: bool,
                 devices: Optional[Sequence[Any]], stop: preempt.StopOnSignal) -> TrainResult:
-  from swil_jax import runlog
-  validate(cfg, seeds=seeds, devices=devices)
+  from swil_jax import runlog   # orbax: imported when a run starts, not for --help
+  layout = validate(cfg, seeds=seeds, devices=devices, verbose=True)   # device layout
   if out_dir:
     if jax.process_count() > 1:   # multi-host (swil_jax/sharding.py, docs/multihost.md)
       raise ConfigError(f"a run directory (--out) in a {jax.process_count()}-process run is not "
@@ -559,11 +191,11 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, out_dir: Optional[str], resume:
   obs_size, action_size = rollout.obs_size(env), rollout.action_size(env)
   expert = load_expert(cfg, obs_size, action_size, demos=demo_file)
   imit = imitation_lib.make(cfg.algo, cfg, obs_size, action_size)
-  run = runlog.RunDir(out_dir, cfg=cfg, seeds=seeds, resume=resume, wandb=wandb) if out_dir else None
-  layout = sharding.plan(cfg, seeds=seeds, devices=devices)   # device layout
+  run = (runlog.RunDir(out_dir, cfg=cfg, seeds=seeds, resume=resume, wandb=wandb, checked=True)
+         if out_dir else None)
   if cfg.algo in ON_POLICY:  # own learners (PPO, BC): same Pipeline shape, one device
     layout = sharding.Layout("single")
-    pipe = compile_pipeline(ON_POLICY[cfg.algo]()(cfg, env, env, imit))
+    pipe = layout.pipeline(cfg, env, env, imit, build=ON_POLICY[cfg.algo])
   else:
     pipe = layout.pipeline(cfg, env, env, imit)
   experts = layout.replicate(expert.transitions)
@@ -687,7 +319,7 @@ def _stop_at_boundary(stop: preempt.StopOnSignal, run: Any, state: TrainState, d
   Its metrics line is already written. With checkpoint_every=0 nothing is saved and the
   message says that `--resume` starts over.
   """
-  from swil_jax.runlog import resume_command
+  from swil_jax import runlog
   env_steps = int(np.asarray(sharding.to_host(state.env_steps)).reshape(-1)[0])
   where = f"stopped by {stop.name} at chunk {done}/{sched.num_chunks} (env step {env_steps})"
   saved = run is not None and sched.checkpoint_every_chunks > 0
@@ -695,13 +327,13 @@ def _stop_at_boundary(stop: preempt.StopOnSignal, run: Any, state: TrainState, d
     msg = f"{where}; nothing was saved (no run directory)"
   elif not saved:
     msg = (f"{where}; checkpoint_every=0 keeps no checkpoints, so this progress is lost: "
-           f"`{resume_command(run.path)}` starts over")
+           f"`{runlog.resume_command(run.path)}` starts over")
   else:
     if done and done not in run.checkpointer.steps():
       run.checkpointer.save(done, state, {"chunk": done, "env_steps": env_steps})
     what = (f"checkpoint {run.checkpointer.directory}/{done}" if done else
             "no chunk had finished, nothing to save")
-    msg = f"{where}: {what}; resume with: {resume_command(run.path)}"
+    msg = f"{where}: {what}; resume with: {runlog.resume_command(run.path)}"
   if run is not None:
     run.log_event({"stopped": stop.name, "chunk": done, "env_steps": env_steps,
                    "checkpoint": done if saved and done else None})
@@ -709,41 +341,6 @@ def _stop_at_boundary(stop: preempt.StopOnSignal, run: Any, state: TrainState, d
 
 
 # ----------------------------------------------------------------------------- CLI
-
-PRESETS: dict[str, dict[str, Any]] = {
-    # GPU presets: the paper's settings (1M steps, UTD 1, batch 256, K = 10, disc every 100
-    # env steps, SxA) with 128 parallel envs on MJX.
-    "ant": {"env": {"name": "ant"}, "num_envs": 128},
-    "halfcheetah": {"env": {"name": "halfcheetah"}, "num_envs": 128},
-    "hopper": {"env": {"name": "hopper"}, "num_envs": 128},
-    "humanoid": {"env": {"name": "humanoid"}, "num_envs": 128},
-    "walker2d": {"env": {"name": "walker2d"}, "num_envs": 128},
-    # GPU table runs (experiments/table1.py --preset fast): the paper's replay ratio
-    # (UTD 1 x batch 256 = 256 samples per env step) as UTD 0.25 x batch 1024, i.e. 4x
-    # fewer sequential SAC updates; eval every 100k steps.
-    "fast": {"utd_ratio": 0.25, "sac": {"batch_size": 1024}, "eval_every": 100_000},
-    # The SWIL authors' pipeline (REFERENCES.md, iov9000/leanrl at 0f6d888): BCE surrogate
-    # with expert labelled 0, one bounded (tanh) projection, right-neighbour reward with
-    # 1/n atom weights computed once at collection and stored, no reward standardization,
-    # alpha at the q lr, actor every 2nd SAC update, UTD 1.
-    "authors": {"disc": {"loss": "bce", "expert_label": 0, "bounded": True, "num_slices": 1},
-                "reward": {"rule": "right", "atom_weight": "1/n", "relabel": False,
-                           "standardize": False},
-                "sac": {"alpha_lr": None, "policy_delay": 2}, "utd_ratio": 1.0},
-    # CPU-sized: finishes in minutes on 2 cores and shows learning.
-    "cpu": {"env": {"backend": "positional"}, "num_envs": 16, "total_steps": 60_000,
-            "utd_ratio": 0.25, "learning_starts": 2_000, "buffer_size": 100_000,
-            "log_every": 4_000, "eval_every": 8_000, "checkpoint_every": 20_000,
-            "eval_episodes": 4},
-}
-
-
-def _merge(a: dict, b: dict) -> dict:
-  out = dict(a)
-  for k, v in b.items():
-    out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-  return out
-
 
 def _add_flags(parser: argparse.ArgumentParser, cls: type, prefix: str = "") -> None:
   hints = typing.get_type_hints(cls)
@@ -851,8 +448,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     else:
       cfg = config_from_args(ns)
       seeds = ns.seeds
-    validate(cfg, seeds=seeds)
-  except ConfigError as e:
+  except ConfigError as e:   # train() validates the config (a ConfigError exits 2 below)
     parser.exit(2, f"error: {e}\n")
   from swil_jax.checkpoint import CheckpointError, DiskFull
   from swil_jax.demos import DemoError

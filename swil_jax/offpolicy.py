@@ -1,0 +1,151 @@
+"""The off-policy learner: SAC with an imitation reward, wired into scan-compiled steps.
+
+Data flow of one *iteration* (all E envs step once):
+  policy acts -> envs step -> imitation.observe (per-env online reward state) ->
+  replay insert -> G = round(E * utd_ratio) SAC updates, each on a replay batch
+  relabelled by the imitation reward.
+A *period* is P iterations followed by D projection-net/discriminator updates, with
+P * E / D ~= DiscConfig.update_every env steps. A *chunk* is a `lax.scan` over
+periods covering `log_every` env steps; it is the one jitted (and seed-vmapped)
+training function. The host loop (swil_jax/train.py) only logs, evaluates and
+checkpoints between chunks. Before the first chunk, a prefill scan fills the buffer
+with `learning_starts` uniformly random actions, then runs one period's discriminator
+updates so that the reward has atoms.
+"""
+from typing import Any, Optional
+
+import jax
+import jax.numpy as jnp
+
+from swil_jax import demos as demos_lib
+from swil_jax import replay as replay_lib
+from swil_jax import rollout
+from swil_jax import sac as sac_lib
+from swil_jax.config import TrainConfig
+from swil_jax.imitation_reward import ImitationReward, PolicyContext
+from swil_jax.pipeline import (Pipeline, ShardAxis, TrainState, count_nonfinite,
+                               make_schedule)
+from swil_jax.types import Transition
+
+
+def _mean_metrics(m: dict) -> dict:
+  return {k: jnp.mean(v) for k, v in m.items()}
+
+
+def make_train(cfg: TrainConfig, env: Any, eval_env: Any, imit: ImitationReward,
+               *, axis_name: Optional[str] = None, axis_size: int = 1) -> Pipeline:
+  """Wires the stages into (init, chunk, evaluate) for ONE seed; callers vmap.
+
+  axis_name, axis_size: env sharding (swil_jax/sharding.py, under shard_map over
+  `axis_size` devices): this instance then steps num_envs / axis_size envs into its
+  own buffer_size / axis_size replay shard and samples sac.batch_size / axis_size per
+  SAC step (gradients pmean'd); fresh transitions and imitation-update samples are
+  all-gathered so the normalizer and the imitation state see all of them. None: the
+  plain one-device program.
+  """
+  obs_size, action_size = rollout.obs_size(env), rollout.action_size(env)
+  nets = sac_lib.make_networks(obs_size, action_size, cfg.sac)
+  sched = make_schedule(cfg, imit.uses_updates)
+  e = cfg.num_envs
+  # --- env-sharding hook (swil_jax/sharding.py); identities when axis_name is None.
+  shard = ShardAxis(axis_name, axis_size)
+  e_local = shard.local(e, "num_envs")
+  batch_local = shard.local(cfg.sac.batch_size, "sac.batch_size")
+  capacity = shard.local(cfg.buffer_size, "buffer_size")
+  update_local = (shard.local(imit.update_batch_size, "the imitation update batch")
+                  if sched.disc_updates else 0)
+  # ---
+
+  def ctx_for(sac_state) -> PolicyContext:
+    return PolicyContext(
+        log_prob=lambda o, a: sac_lib.policy_log_prob(nets, sac_state, o, a))
+
+  def collect(state: TrainState, key: jax.Array, random_actions: bool) -> tuple[TrainState, Transition]:
+    obs = state.env_state.obs
+    if random_actions:
+      action = jax.random.uniform(shard.key(key), (e_local, action_size), minval=-1.0, maxval=1.0)
+    else:
+      action = sac_lib.act(nets, state.sac, obs, shard.key(key), deterministic=False)
+    env_state, fresh = rollout.step(env, state.env_state, action)
+    everyone = shard.gather(fresh)   # all envs' transitions (== fresh when unsharded)
+    imit_state, stored = imit.observe(state.imitation, everyone, ctx_for(state.sac))
+    sac_state = sac_lib.update_normalizer(state.sac, everyone.observation)
+    buffer = replay_lib.insert(state.replay, fresh._replace(reward=shard.own(stored)))
+    return state.replace(env_state=env_state, replay=buffer, sac=sac_state, imitation=imit_state,
+                         env_steps=state.env_steps + e), everyone
+
+  def sac_updates(state: TrainState, key: jax.Array) -> tuple[TrainState, dict]:
+    def one(sac_state, k):
+      k_batch, k_update = jax.random.split(k)
+      batch = replay_lib.sample(state.replay, shard.key(k_batch), batch_local)
+      if imit.relabel:
+        batch = batch._replace(reward=imit.reward(state.imitation, batch, ctx_for(sac_state)))
+      sac_state, m = sac_lib.update(nets, sac_state, batch, shard.key(k_update), cfg.sac,
+                                    axis_name=shard.reduce_axis)
+      r = shard.gather(batch.reward)
+      m = dict(m, reward_mean=jnp.mean(r), reward_std=jnp.std(r),
+               reward_min=jnp.min(r), reward_max=jnp.max(r))
+      return sac_state, m
+    sac_state, ms = jax.lax.scan(one, state.sac, jax.random.split(key, sched.grad_updates))
+    return state.replace(sac=sac_state), _mean_metrics(ms)
+
+  def disc_updates(state: TrainState, expert: Transition, key: jax.Array) -> tuple[TrainState, dict]:
+    ctx = ctx_for(state.sac)
+
+    def one(imit_state, k):
+      k_p, k_e, k_u = jax.random.split(k, 3)
+      policy = shard.gather(replay_lib.sample(state.replay, shard.key(k_p), update_local))
+      demo = demos_lib.sample_expert(expert, k_e, imit.update_batch_size)
+      return imit.update(imit_state, policy, demo, k_u, ctx)
+    imit_state, ms = jax.lax.scan(one, state.imitation, jax.random.split(key, sched.disc_updates))
+    return state.replace(imitation=imit_state), _mean_metrics(ms)
+
+  def iteration(state: TrainState, _) -> tuple[TrainState, dict]:
+    key, k_act, k_sac = jax.random.split(state.key, 3)
+    state, fresh = collect(state.replace(key=key), k_act, random_actions=False)
+    state, m = sac_updates(state, k_sac)
+    m["train_env_reward"] = jnp.mean(fresh.reward)   # ground-truth reward while training
+    return state, m
+
+  def period(state: TrainState, expert: Transition) -> tuple[TrainState, dict]:
+    state, ms = jax.lax.scan(iteration, state, None, length=sched.iters_per_period)
+    m = _mean_metrics(ms)
+    if sched.disc_updates:
+      key, k_disc = jax.random.split(state.key)
+      state, md = disc_updates(state.replace(key=key), expert, k_disc)
+      m.update(md)
+    return state, m
+
+  def init(key: jax.Array, expert: Transition) -> TrainState:
+    k_env, k_sac, k_imit, k_prefill, key = jax.random.split(key, 5)
+    env_state = rollout.reset(env, shard.key(k_env), e_local)
+    example = jax.tree.map(lambda x: x[0],
+                           rollout.step(env, env_state, jnp.zeros((e_local, action_size)))[1])
+    state = TrainState(env_state=env_state,
+                       replay=replay_lib.init(capacity, example),
+                       sac=sac_lib.init(nets, k_sac, cfg.sac),
+                       imitation=imit.init(k_imit, expert),
+                       key=key, env_steps=jnp.zeros((), jnp.int32))
+
+    def prefill_one(s, k):
+      return collect(s, k, random_actions=True)[0], None
+    state, _ = jax.lax.scan(prefill_one, state, jax.random.split(k_prefill, sched.prefill_iters))
+    if sched.disc_updates:
+      key, k_disc = jax.random.split(state.key)
+      state, _ = disc_updates(state.replace(key=key), expert, k_disc)
+    return state
+
+  def chunk(state: TrainState, expert: Transition) -> tuple[TrainState, dict]:
+    state, ms = jax.lax.scan(lambda s, _: period(s, expert), state, None,
+                             length=sched.periods_per_chunk)
+    m = _mean_metrics(ms)
+    m["nonfinite_params"] = count_nonfinite((state.sac, state.imitation))
+    return state, m
+
+  def evaluate(state: TrainState, key: jax.Array) -> jax.Array:
+    policy = lambda obs: sac_lib.act(nets, state.sac, obs, key, deterministic=True)
+    returns = rollout.evaluate(eval_env, policy, key, num_episodes=cfg.eval_episodes,
+                               episode_length=cfg.env.episode_length)
+    return returns[0] if isinstance(returns, tuple) else returns
+
+  return Pipeline(init=init, chunk=chunk, evaluate=evaluate, schedule=sched)

@@ -1,0 +1,177 @@
+"""The contracts between a learner, the device layout and the host loop.
+
+A learner (swil_jax/offpolicy.py: the SAC scan; swil_jax/ppo.py; swil_jax/bc.py) builds
+a `Pipeline` for ONE seed: pure `init`, `chunk` and `evaluate` functions plus the static
+`Schedule` the host loop (swil_jax/train.py) iterates. swil_jax/sharding.py vmaps and
+jits it over seeds and places it on devices; a learner that supports env sharding reads
+its shard of the mesh through `ShardAxis`. Nothing here imports another swil_jax stage
+but the records they carry (docs/architecture.md).
+"""
+import dataclasses
+import math
+from typing import Any, Callable, NamedTuple, Optional
+
+import flax
+import jax
+import jax.numpy as jnp
+
+from swil_jax import replay as replay_lib
+from swil_jax import sac as sac_lib
+from swil_jax.config import TrainConfig
+from swil_jax.types import Transition
+
+
+@flax.struct.dataclass
+class TrainState:
+  """The off-policy learner's state (PPO and BC carry their own state pytrees)."""
+  env_state: Any
+  replay: replay_lib.ReplayState
+  sac: sac_lib.SACState
+  imitation: Any
+  key: jax.Array
+  env_steps: jax.Array   # int32, env steps taken (all envs)
+
+
+@dataclasses.dataclass(frozen=True)
+class Schedule:
+  """Static loop sizes derived from a TrainConfig (swil_jax/offpolicy.py docstring).
+
+  The host loop reads num_chunks, chunk_env_steps, eval_every_chunks,
+  checkpoint_every_chunks and total_env_steps; the other fields are the off-policy
+  learner's (PPO and BC fill them with their own meaning, see their make_pipeline).
+  """
+  num_envs: int
+  grad_updates: int          # G, SAC updates per iteration
+  iters_per_period: int      # P
+  disc_updates: int          # D, per period
+  prefill_iters: int
+  periods_per_chunk: int
+  num_chunks: int
+  eval_every_chunks: int
+  checkpoint_every_chunks: int
+
+  @property
+  def chunk_env_steps(self) -> int:
+    return self.periods_per_chunk * self.iters_per_period * self.num_envs
+
+  @property
+  def prefill_env_steps(self) -> int:
+    return self.prefill_iters * self.num_envs
+
+  @property
+  def total_env_steps(self) -> int:
+    return self.prefill_env_steps + self.num_chunks * self.chunk_env_steps
+
+
+def checkpoint_chunks(checkpoint_every: int, chunk_steps: int) -> int:
+  """Chunks between checkpoints; 0 = never (checkpoint_every == 0: not even the final one)."""
+  return max(1, round(checkpoint_every / chunk_steps)) if checkpoint_every else 0
+
+
+def make_schedule(cfg: TrainConfig, uses_updates: bool = True) -> Schedule:
+  """The off-policy learner's loop sizes (uses_updates: the reward's, see imitation_reward)."""
+  e = cfg.num_envs
+  g = max(1, round(e * cfg.utd_ratio))
+  if uses_updates:
+    p = max(1, round(cfg.disc.update_every / e))
+    d = max(1, round(p * e / cfg.disc.update_every))
+  else:
+    p, d = 1, 0
+  period_steps = p * e
+  per_chunk = max(1, round(cfg.log_every / period_steps))
+  chunk_steps = per_chunk * period_steps
+  prefill = math.ceil(cfg.learning_starts / e)
+  chunks = max(1, math.ceil((cfg.total_steps - prefill * e) / chunk_steps))
+  return Schedule(num_envs=e, grad_updates=g, iters_per_period=p, disc_updates=d,
+                  prefill_iters=prefill, periods_per_chunk=per_chunk, num_chunks=chunks,
+                  eval_every_chunks=max(1, round(cfg.eval_every / chunk_steps)),
+                  checkpoint_every_chunks=checkpoint_chunks(cfg.checkpoint_every, chunk_steps))
+
+
+class Pipeline(NamedTuple):
+  """The compiled-once functions of one run (each vmapped over seeds once compiled)."""
+  init: Callable[[jax.Array, Transition], TrainState]
+  chunk: Callable[[TrainState, Transition], tuple[TrainState, dict]]
+  evaluate: Callable[[TrainState, jax.Array], jax.Array]
+  schedule: Schedule
+
+
+# A learner: make_pipeline(cfg, env, eval_env, imit, **kw) -> Pipeline for one seed.
+PipelineBuilder = Callable[..., Pipeline]
+
+
+def count_nonfinite(tree: Any) -> jax.Array:
+  """Number of NaN/inf entries over the floating-point leaves of `tree` (int32 scalar)."""
+  return sum(jnp.sum(~jnp.isfinite(x)) for x in jax.tree.leaves(tree)
+             if jnp.issubdtype(x.dtype, jnp.floating))
+
+
+@dataclasses.dataclass(frozen=True)
+class ShardAxis:
+  """The mesh axis one program instance runs on (used inside a learner's make_pipeline).
+
+  With `name=None` (the plain, unsharded program) every method is the identity, so
+  the hooks in `offpolicy.make_train` leave that program unchanged. With one shard the
+  collectives are skipped too (they are identities, but XLA fuses around them
+  differently, which changes float32 results in the last bit), so a one-device
+  `shard_map` run is the plain program bitwise. swil_jax/sharding.py binds the axis.
+
+  Attributes:
+    name: mesh axis name bound by `shard_map` (or `vmap(axis_name=...)`), or None.
+    size: number of shards n on that axis (static).
+  """
+  name: Optional[str] = None
+  size: int = 1
+
+  def __post_init__(self):
+    if not isinstance(self.size, int) or self.size < 1:
+      raise ValueError(f"ShardAxis.size must be a positive integer, got {self.size!r}")
+    if self.name is None and self.size != 1:
+      raise ValueError(f"ShardAxis without a name must have size 1, got {self.size}")
+
+  @property
+  def reduce_axis(self) -> Optional[str]:
+    """The axis collectives run over: `name`, or None when there is one shard."""
+    return self.name if self.size > 1 else None
+
+  def local(self, total: int, what: str) -> int:
+    """total / n, the per-shard share of a size; raises if n does not divide it."""
+    if total % self.size:
+      raise ValueError(f"{what} ({total}) must be a multiple of the {self.size} devices of "
+                       f"the {self.name!r} mesh axis to shard it evenly")
+    return total // self.size
+
+  def index(self) -> jax.Array:
+    """int32 scalar: this shard's position on the axis (0 when unsharded)."""
+    if self.name is None:
+      return jnp.zeros((), jnp.int32)
+    return jax.lax.axis_index(self.name)
+
+  def key(self, key: jax.Array) -> jax.Array:
+    """This shard's own PRNG stream: `key` folded with the shard index.
+
+    With one shard (or unsharded) the key is returned as is, so a one-device
+    sharded run draws the same numbers as the plain run.
+    """
+    if self.size == 1:
+      return key
+    return jax.random.fold_in(key, self.index())
+
+  def gather(self, tree: Any) -> Any:
+    """Concatenates every leaf's leading axis over the shards, in shard order."""
+    if self.reduce_axis is None:
+      return tree
+    return jax.tree.map(lambda x: jax.lax.all_gather(x, self.name, axis=0, tiled=True), tree)
+
+  def own(self, x: jax.Array) -> jax.Array:
+    """This shard's block of a gathered leading axis: [n * m, ...] -> [m, ...]."""
+    if self.reduce_axis is None:
+      return x
+    m = self.local(x.shape[0], "gathered leading axis")
+    return jax.lax.dynamic_slice_in_dim(x, self.index() * m, m, axis=0)
+
+  def mean(self, tree: Any) -> Any:
+    """Mean of every leaf over the shards (pmean); identity when unsharded."""
+    if self.reduce_axis is None:
+      return tree
+    return jax.tree.map(lambda x: jax.lax.pmean(x, self.name), tree)
