@@ -127,13 +127,13 @@ def pretrain(nets: sac_lib.SACNetworks, sac_state: sac_lib.SACState, expert: Tra
     sac_state = fit_normalizer(sac_state, expert)
   optimizer = optax.adam(learning_rate)
 
-  def one(carry, k):
+  def bc_step(carry, k):
     state, opt_state = carry
     batch = demos_lib.sample_expert(expert, k, batch_size)
     state, opt_state, _ = bc_update(nets, state, opt_state, optimizer, batch, loss=loss)
     return (state, opt_state), None
 
-  (sac_state, _), _ = jax.lax.scan(one, (sac_state, optimizer.init(sac_state.policy_params)),
+  (sac_state, _), _ = jax.lax.scan(bc_step, (sac_state, optimizer.init(sac_state.policy_params)),
                                    jax.random.split(key, steps))
   return sac_state
 
@@ -192,7 +192,7 @@ def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: ImitationReward, *,
                    env_steps=jnp.zeros((), jnp.int32), bc_steps=jnp.zeros((), jnp.int32))
 
   def chunk(state: BCState, expert: Transition) -> tuple[BCState, dict]:
-    def one(carry, k):
+    def bc_step(carry, k):
       sac_state, opt_state = carry
       batch = demos_lib.sample_expert(expert, k, bcfg.batch_size)
       sac_state, opt_state, m = bc_update(nets, sac_state, opt_state, optimizer, batch,
@@ -201,7 +201,7 @@ def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: ImitationReward, *,
 
     key, k_chunk = jax.random.split(state.key)
     (sac_state, opt_state), ms = jax.lax.scan(
-        one, (state.sac, state.opt_state), jax.random.split(k_chunk, bcfg.steps_per_chunk))
+        bc_step, (state.sac, state.opt_state), jax.random.split(k_chunk, bcfg.steps_per_chunk))
     state = state.replace(sac=sac_state, opt_state=opt_state, key=key,
                           bc_steps=state.bc_steps + bcfg.steps_per_chunk)
     m = {k: jnp.mean(v) for k, v in ms.items()}

@@ -75,7 +75,7 @@ def make_train(cfg: TrainConfig, env: Any, eval_env: Any, imit: ImitationReward,
                          env_steps=state.env_steps + e), everyone
 
   def sac_updates(state: TrainState, key: jax.Array) -> tuple[TrainState, dict]:
-    def one(sac_state, k):
+    def sac_step(sac_state, k):
       k_batch, k_update = jax.random.split(k)
       batch = replay_lib.sample(state.replay, shard.key(k_batch), batch_local)
       if imit.relabel:
@@ -86,18 +86,18 @@ def make_train(cfg: TrainConfig, env: Any, eval_env: Any, imit: ImitationReward,
       m = dict(m, reward_mean=jnp.mean(r), reward_std=jnp.std(r),
                reward_min=jnp.min(r), reward_max=jnp.max(r))
       return sac_state, m
-    sac_state, ms = jax.lax.scan(one, state.sac, jax.random.split(key, sched.grad_updates))
+    sac_state, ms = jax.lax.scan(sac_step, state.sac, jax.random.split(key, sched.grad_updates))
     return state.replace(sac=sac_state), _mean_metrics(ms)
 
   def disc_updates(state: TrainState, expert: Transition, key: jax.Array) -> tuple[TrainState, dict]:
     ctx = ctx_for(state.sac)
 
-    def one(imit_state, k):
+    def imitation_step(imit_state, k):
       k_p, k_e, k_u = jax.random.split(k, 3)
       policy = shard.gather(replay_lib.sample(state.replay, shard.key(k_p), update_local))
       demo = demos_lib.sample_expert(expert, k_e, imit.update_batch_size)
       return imit.update(imit_state, policy, demo, k_u, ctx)
-    imit_state, ms = jax.lax.scan(one, state.imitation, jax.random.split(key, sched.disc_updates))
+    imit_state, ms = jax.lax.scan(imitation_step, state.imitation, jax.random.split(key, sched.disc_updates))
     return state.replace(imitation=imit_state), _mean_metrics(ms)
 
   def iteration(state: TrainState, _) -> tuple[TrainState, dict]:

@@ -40,6 +40,7 @@ import optax
 
 from swil_jax.config import PPOConfig
 from swil_jax import demos as demos_lib
+from swil_jax import replay as replay_lib
 from swil_jax import rollout
 from swil_jax import sac as sac_lib
 from swil_jax.imitation_reward import ImitationReward, PolicyContext
@@ -301,15 +302,15 @@ def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: ImitationReward, *,
     ctx = ctx_for(state.sac)
     size = imit.update_batch_size
 
-    def one(imit_state, k):
+    def discriminator_step(imit_state, k):
       k_p, k_e, k_u = jax.random.split(k, 3)
-      idx = jax.random.randint(k_p, (size,), 0, batch)
-      policy = jax.tree.map(lambda x: x[idx], flat)
+      policy = replay_lib.sample_uniform(flat, k_p, size, batch)
       demo = demos_lib.sample_expert(expert, k_e, size)
       return imit.update(imit_state, policy, demo, k_u, ctx)
 
     key, k_disc = jax.random.split(state.key)
-    imit_state, ms = jax.lax.scan(one, state.imitation, jax.random.split(k_disc, disc_updates))
+    imit_state, ms = jax.lax.scan(discriminator_step, state.imitation,
+                                   jax.random.split(k_disc, disc_updates))
     return state.replace(imitation=imit_state, key=key), {k: jnp.mean(v) for k, v in ms.items()}
 
   def sgd(state: PPOState, data: dict) -> tuple[PPOState, Metrics]:

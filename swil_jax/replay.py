@@ -4,6 +4,8 @@ The capacity is the static leading size of the stored arrays
 (`state.data.observation.shape[0]`); `position` and `size` are traced int32
 scalars, so a buffer can be carried through `lax.scan` and vmapped over seeds.
 """
+from typing import Any
+
 import flax.struct
 import jax
 import jax.numpy as jnp
@@ -94,6 +96,24 @@ def sample(state: ReplayState, key: jax.Array, batch_size: int) -> Transition:
   Returns:
     Transition with leading axis B.
   """
-  index = jax.random.randint(key, (batch_size,), 0,
-                             jnp.maximum(state.size, 1))
-  return jax.tree.map(lambda x: x[index], state.data)
+  return sample_uniform(state.data, key, batch_size, jnp.maximum(state.size, 1))
+
+
+def sample_uniform(tree: Any, key: jax.Array, batch_size: int, count: Any) -> Any:
+  """`batch_size` rows drawn uniformly, with replacement, from the first `count`.
+
+  The one sampler of replay batches, demo batches (`demos.sample_expert`) and PPO's
+  discriminator batches. Pure and jit/vmap friendly.
+
+  Args:
+    tree: a pytree whose leaves share a leading axis of at least `count` rows (host
+      NumPy arrays are moved to the device).
+    key: PRNG key.
+    batch_size: B (static).
+    count: how many leading rows to draw from (an int or an int32 scalar, >= 1).
+
+  Returns:
+    The pytree with leading axis B.
+  """
+  index = jax.random.randint(key, (batch_size,), 0, count)
+  return jax.tree.map(lambda x: jnp.take(jnp.asarray(x), index, axis=0), tree)

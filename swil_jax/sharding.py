@@ -149,29 +149,30 @@ def put(tree: Any, sharding: jax.sharding.Sharding) -> Any:
   if jax.process_count() == 1:
     return jax.device_put(tree, sharding)
 
-  def one(x):
+  def to_global(x):
     if isinstance(x, jax.Array) and not x.is_fully_addressable:
       return x                                        # already a global array
     if jnp.issubdtype(x.dtype, jax.dtypes.prng_key):
-      data = one(jax.random.key_data(x))
+      data = to_global(jax.random.key_data(x))
       return jax.random.wrap_key_data(data, impl=jax.random.key_impl(x))
     value = np.asarray(x)
     return jax.make_array_from_callback(value.shape, sharding, lambda index: value[index])
-  return jax.tree.map(one, tree)
+  return jax.tree.map(to_global, tree)
 
 
 def to_host(tree: Any) -> Any:
   """numpy copy of a pytree of (possibly multi-host) global arrays, on every process."""
-  def one(x):
+  def to_numpy(x):
     if isinstance(x, jax.Array) and not x.is_fully_addressable and not x.is_fully_replicated:
       from jax.experimental import multihost_utils
       if jnp.issubdtype(x.dtype, jax.dtypes.prng_key):
-        return jax.random.wrap_key_data(one(jax.random.key_data(x)), impl=jax.random.key_impl(x))
+        return jax.random.wrap_key_data(to_numpy(jax.random.key_data(x)),
+                                        impl=jax.random.key_impl(x))
       return np.asarray(multihost_utils.process_allgather(x, tiled=True))
     if isinstance(x, jax.Array) and jnp.issubdtype(x.dtype, jax.dtypes.prng_key):
       return x
     return np.asarray(jax.device_get(x))
-  return jax.tree.map(one, tree)
+  return jax.tree.map(to_numpy, tree)
 
 
 def host_view(tree: Any) -> Any:
