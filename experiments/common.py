@@ -8,7 +8,6 @@ across GPU calls and sessions.
 """
 import dataclasses
 import json
-import os
 import platform
 import shutil
 import subprocess
@@ -21,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import jax  # noqa: E402
 
-from swil_jax import train  # noqa: E402
+from swil_jax import fileio, train  # noqa: E402
 from swil_jax.config import TrainConfig  # noqa: E402
 
 # The paper's Table 1 (1 demonstration, normalized by the expert), REFERENCES.md.
@@ -97,9 +96,7 @@ def run_cell(name: str, cfg: TrainConfig, *, seeds: int, results: Path,
   keep.mkdir(parents=True, exist_ok=True)
   for f in ("config.json", "metrics.jsonl", "summary.json"):
     shutil.copy(run_dir / f, keep / f)
-  tmp = out.with_suffix(".json.tmp")
-  tmp.write_text(json.dumps(record, indent=2))
-  os.replace(tmp, out)
+  fileio.atomic_write(out, json.dumps(record, indent=2))
   print(f"[done] {name}: return {record['return_mean']:.1f} +/- {record['return_std']:.1f}, "
         f"normalized {record['normalized_mean']}, {wall:.0f}s", flush=True)
   return record

@@ -50,7 +50,7 @@ from typing import Any, Optional, Union
 import jax
 import numpy as np
 
-from swil_jax import brax_compat
+from swil_jax import brax_compat, fileio
 
 PathLike = Union[str, os.PathLike]
 ENVS = ("ant", "halfcheetah", "hopper", "humanoid", "walker2d")
@@ -359,7 +359,7 @@ def device_info() -> dict:
 
 def write_json(path: pathlib.Path, obj: Any) -> None:
   """Atomic JSON write (tmp file + os.replace), no NaN/inf."""
-  brax_compat._write_json_atomic(path, obj)
+  fileio.write_json_atomic(path, obj)
 
 
 def _finite(x) -> Optional[float]:

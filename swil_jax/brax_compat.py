@@ -28,17 +28,17 @@ import json
 import os
 import pathlib
 import shutil
-import tempfile
 from typing import Any, Callable, Mapping, NamedTuple, Optional, Sequence, Union
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from swil_jax import fileio
+from swil_jax.fileio import POLICY_DIR, POLICY_JSON  # noqa: F401  (also public here)
+
 PathLike = Union[str, os.PathLike]
 
-POLICY_DIR = "policy"
-POLICY_JSON = "policy.json"
 ALGOS = ("ppo", "sac")
 _ACTIVATIONS = ("swish", "relu", "tanh", "elu", "silu")
 _BRAX_PMAP_AXIS = "i"
@@ -287,16 +287,6 @@ def files_checksum(directory: PathLike) -> str:
   return h.hexdigest()
 
 
-def _write_json_atomic(path: pathlib.Path, obj: Any) -> None:
-  fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.",
-                             suffix=".tmp")
-  with os.fdopen(fd, "w") as f:
-    json.dump(obj, f, indent=2, allow_nan=False)
-    f.write("\n")
-  os.chmod(tmp, 0o644)
-  os.replace(tmp, path)
-
-
 def save_policy(directory: PathLike, spec: PolicySpec, normalizer_params: Any,
                 policy_params: Any, *, info: Optional[Mapping[str, Any]] = None
                 ) -> pathlib.Path:
@@ -345,7 +335,7 @@ def save_policy(directory: PathLike, spec: PolicySpec, normalizer_params: Any,
   meta = {**dataclasses.asdict(spec), "params_sha256": params_checksum(tree),
           **dict(info or {})}
   meta["network_kwargs"] = dict(spec.network_kwargs)
-  _write_json_atomic(directory / POLICY_JSON, meta)
+  fileio.write_json_atomic(directory / POLICY_JSON, meta)
   return final
 
 
@@ -407,11 +397,9 @@ def load_policy(directory: PathLike) -> LoadedPolicy:
     FileNotFoundError, ValueError: missing or malformed files; ValueError also
       when the restored parameters' checksum differs from policy.json's.
   """
-  import orbax.checkpoint as ocp  # pylint: disable=g-import-not-at-top
   directory = pathlib.Path(directory).absolute()
   spec, info = read_spec(directory)
-  abstract = _abstract_tree(spec)
-  params = ocp.StandardCheckpointer().restore(directory / POLICY_DIR, abstract)
+  params = fileio.restore_policy_checkpoint(directory, _abstract_tree(spec))
   want = info.get("params_sha256")
   got = params_checksum(params)
   if want is not None and want != got:

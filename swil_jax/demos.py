@@ -18,14 +18,12 @@ import json
 import math
 import os
 import pathlib
-import tempfile
 from typing import Any, Mapping, NamedTuple, Optional, Union
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from swil_jax import types
+from swil_jax import fileio, replay, types
 
 FORMAT_VERSION = 1
 DEMOS_FILE = "demos.npz"
@@ -335,21 +333,6 @@ def _close(given: Any, want: Any) -> bool:
       given, want, rtol=RETURN_RTOL, atol=RETURN_ATOL))
 
 
-def _write_atomic(path: pathlib.Path, write) -> None:
-  fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.",
-                             suffix=".tmp")
-  try:
-    with os.fdopen(fd, "wb") as f:
-      write(f)
-      f.flush()
-      os.fsync(f.fileno())
-    os.replace(tmp, path)
-  except BaseException:
-    if os.path.exists(tmp):
-      os.unlink(tmp)
-    raise
-
-
 def save_demos(directory: PathLike, transitions: Any, episode_ids: Any,
                metadata: Mapping[str, Any], *, overwrite: bool = False
                ) -> pathlib.Path:
@@ -412,8 +395,8 @@ def save_demos(directory: PathLike, transitions: Any, episode_ids: Any,
   except (TypeError, ValueError) as e:
     raise DemoError(f"metadata: not JSON-serializable: {e}") from None
   directory.mkdir(parents=True, exist_ok=True)
-  _write_atomic(npz_path, lambda f: np.savez_compressed(f, **arrays))
-  _write_atomic(meta_path, lambda f: f.write(text.encode()))
+  fileio.atomic_write(npz_path, lambda f: np.savez_compressed(f, **arrays))
+  fileio.atomic_write(meta_path, text)
   return directory
 
 
@@ -614,6 +597,4 @@ def sample_expert(expert: types.Transition, key: jax.Array,
   Returns:
     A `Transition` with leading dim B.
   """
-  n = expert.observation.shape[0]
-  idx = jax.random.randint(key, (batch_size,), 0, n)
-  return jax.tree.map(lambda x: jnp.take(jnp.asarray(x), idx, axis=0), expert)
+  return replay.sample_uniform(expert, key, batch_size, expert.observation.shape[0])

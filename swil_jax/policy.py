@@ -32,11 +32,11 @@ import jax
 import jax.numpy as jnp
 
 from swil_jax import config as config_lib
+from swil_jax import fileio
 from swil_jax import sac as sac_lib
+from swil_jax.fileio import POLICY_DIR, POLICY_JSON  # noqa: F401  (also public here)
 
 PathLike = Union[str, os.PathLike]
-POLICY_JSON = "policy.json"
-POLICY_DIR = "policy"
 _REQUIRED_KEYS = ("env", "sac", "seeds", "obs_size", "action_size")
 
 
@@ -165,14 +165,12 @@ def restore_policy_params(run_dir: PathLike) -> tuple[dict, PolicyInfo]:
     PolicyLoadError: see `read_policy_info`; also a checkpoint that orbax cannot
       read (incomplete, corrupted, or of other network sizes than policy.json says).
   """
-  import orbax.checkpoint as ocp
   info = read_policy_info(run_dir)
   nets = sac_lib.make_networks(info.obs_size, info.action_size, info.sac)
   abstract = abstract_policy_tree(nets, info.sac, info.seeds)
   path = (pathlib.Path(run_dir) / POLICY_DIR).resolve()
   try:
-    with ocp.StandardCheckpointer() as ckpt:
-      params = ckpt.restore(path, abstract)
+    params = fileio.restore_policy_checkpoint(run_dir, abstract)
   except Exception as e:  # noqa: BLE001 -- orbax raises many types; all mean "unreadable"
     raise PolicyLoadError(
         f"{path}: cannot restore the policy checkpoint for {info.seeds} seed(s), obs_size "

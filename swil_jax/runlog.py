@@ -30,6 +30,7 @@ from typing import Any, Iterator, Optional
 import jax
 import numpy as np
 
+from swil_jax import fileio
 from swil_jax.checkpoint import DiskFull, free_bytes, is_disk_full, mb, state_bytes
 from swil_jax.config import ConfigError, config_from_dict
 
@@ -49,21 +50,6 @@ def _versions() -> dict[str, str]:
 def resume_command(out_dir: Any) -> str:
   """The shell command that continues the run in `out_dir`."""
   return f"python -m swil_jax.train --out {shlex.quote(str(out_dir))} --resume"
-
-
-def _atomic_write(path: Path, text: str) -> None:
-  """Writes `path` whole or not at all (a temporary file, fsync, rename)."""
-  tmp = path.with_name(path.name + ".tmp")
-  try:
-    with open(tmp, "w") as f:
-      f.write(text)
-      f.flush()
-      os.fsync(f.fileno())
-    os.replace(tmp, path)
-  except BaseException:
-    with contextlib.suppress(OSError):
-      os.unlink(tmp)
-    raise
 
 
 def _append(path: Path, text: str | bytes) -> None:
@@ -181,7 +167,7 @@ class RunDir:
                     device=jax.devices()[0].device_kind)
       text = json.dumps(record, indent=2)
       with self._writes("the run's config", cfg_path, len(text)):
-        _atomic_write(cfg_path, text)
+        fileio.atomic_write(cfg_path, text)
     self.checkpointer = Checkpointer(str(self.path / "checkpoints"), keep=cfg.keep_checkpoints)
     self.metrics_path = self.path / "metrics.jsonl"
     self._tb = None          # TensorBoard writer, opened on the first metrics line
@@ -249,7 +235,7 @@ class RunDir:
       kept.append(line)
     text = "".join(json.dumps(x) + "\n" for x in kept)
     with self._writes("metrics.jsonl (cut back to the checkpoint)", self.metrics_path, len(text)):
-      _atomic_write(self.metrics_path, text)
+      fileio.atomic_write(self.metrics_path, text)
     # TensorBoard: hide events the killed run wrote after this point.
     self._tb_purge_step = env_steps + 1
     return kept
@@ -311,7 +297,7 @@ class RunDir:
                        "seeds": cfg["seeds"], "obs_size": obs_size, "action_size": action_size},
                       indent=2)
     with self._writes("policy.json", self.path / "policy.json", len(text)):
-      _atomic_write(self.path / "policy.json", text)
+      fileio.atomic_write(self.path / "policy.json", text)
     summary = {
         "env_steps": result.metrics[-1]["env_steps"] if result.metrics else None,
         "eval_return_mean_per_seed": (result.eval_returns.mean(axis=1).tolist()
@@ -328,7 +314,7 @@ class RunDir:
     }
     text = json.dumps(summary, indent=2)
     with self._writes("summary.json", self.path / "summary.json", len(text)):
-      _atomic_write(self.path / "summary.json", text)
+      fileio.atomic_write(self.path / "summary.json", text)
     if self._tb:
       self._tb.close()
     if self._wandb is not None:
