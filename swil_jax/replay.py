@@ -116,4 +116,4 @@ def sample_uniform(tree: Any, key: jax.Array, batch_size: int, count: Any) -> An
     The pytree with leading axis B.
   """
   index = jax.random.randint(key, (batch_size,), 0, count)
-  return jax.tree.map(lambda x: jnp.take(jnp.asarray(x), index, axis=0), tree)
+  return jax.tree.map(lambda x: jnp.asarray(x)[index], tree)
