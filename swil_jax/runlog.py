@@ -30,7 +30,9 @@ from typing import Any, Iterator, Optional
 import jax
 import numpy as np
 
+from swil_jax import fileio
 from swil_jax.checkpoint import DiskFull, free_bytes, is_disk_full, mb, state_bytes
+from swil_jax.config import ConfigError, config_from_dict
 from swil_jax.runlock import LOCK_FILE
 
 
@@ -49,21 +51,6 @@ def _versions() -> dict[str, str]:
 def resume_command(out_dir: Any) -> str:
   """The shell command that continues the run in `out_dir`."""
   return f"python -m swil_jax.train --out {shlex.quote(str(out_dir))} --resume"
-
-
-def _atomic_write(path: Path, text: str) -> None:
-  """Writes `path` whole or not at all (a temporary file, fsync, rename)."""
-  tmp = path.with_name(path.name + ".tmp")
-  try:
-    with open(tmp, "w") as f:
-      f.write(text)
-      f.flush()
-      os.fsync(f.fileno())
-    os.replace(tmp, path)
-  except BaseException:
-    with contextlib.suppress(OSError):
-      os.unlink(tmp)
-    raise
 
 
 def _append(path: Path, text: str | bytes) -> None:
@@ -162,9 +149,13 @@ def check_run_dir(out_dir: str, *, resume: bool) -> None:
 class RunDir:
   """Owns the files of one run directory."""
 
-  def __init__(self, out_dir: str, *, cfg: Any, seeds: int, resume: bool, wandb: bool = False):
+  def __init__(self, out_dir: str, *, cfg: Any, seeds: int, resume: bool, wandb: bool = False,
+               checked: bool = False):
+    """checked: `check_run_dir(out_dir, resume=resume)` already passed (train() runs it
+    before the env build, so a bad --out fails fast); else it runs here."""
     from swil_jax.checkpoint import Checkpointer
-    check_run_dir(out_dir, resume=resume)
+    if not checked:
+      check_run_dir(out_dir, resume=resume)
     self.path = Path(out_dir)
     self.state_bytes: Optional[int] = None   # one checkpoint's arrays; set by train()
     self.path.mkdir(parents=True, exist_ok=True)
@@ -177,7 +168,7 @@ class RunDir:
                     device=jax.devices()[0].device_kind)
       text = json.dumps(record, indent=2)
       with self._writes("the run's config", cfg_path, len(text)):
-        _atomic_write(cfg_path, text)
+        fileio.atomic_write(cfg_path, text)
     self.checkpointer = Checkpointer(str(self.path / "checkpoints"), keep=cfg.keep_checkpoints)
     self.metrics_path = self.path / "metrics.jsonl"
     self._tb = None          # TensorBoard writer, opened on the first metrics line
@@ -187,7 +178,6 @@ class RunDir:
       try:
         import wandb as wandb_lib
       except ImportError:
-        from swil_jax.train import ConfigError
         raise ConfigError("--wandb was given but the wandb package is not installed "
                           "(pip install wandb)")
       self._wandb = wandb_lib.init(project="swil_jax", config=record, dir=str(self.path),
@@ -196,7 +186,6 @@ class RunDir:
   @staticmethod
   def _check_stored_config(cfg_path: Path, cfg: Any, seeds: int) -> None:
     """The stored config, with defaults for fields added since it was written, must be cfg."""
-    from swil_jax.train import ConfigError, config_from_dict
     try:
       stored = json.loads(cfg_path.read_text())
       stored_cfg = config_from_dict(stored["config"])
@@ -247,7 +236,7 @@ class RunDir:
       kept.append(line)
     text = "".join(json.dumps(x) + "\n" for x in kept)
     with self._writes("metrics.jsonl (cut back to the checkpoint)", self.metrics_path, len(text)):
-      _atomic_write(self.metrics_path, text)
+      fileio.atomic_write(self.metrics_path, text)
     # TensorBoard: hide events the killed run wrote after this point.
     self._tb_purge_step = env_steps + 1
     return kept
@@ -309,7 +298,7 @@ class RunDir:
                        "seeds": cfg["seeds"], "obs_size": obs_size, "action_size": action_size},
                       indent=2)
     with self._writes("policy.json", self.path / "policy.json", len(text)):
-      _atomic_write(self.path / "policy.json", text)
+      fileio.atomic_write(self.path / "policy.json", text)
     summary = {
         "env_steps": result.metrics[-1]["env_steps"] if result.metrics else None,
         "eval_return_mean_per_seed": (result.eval_returns.mean(axis=1).tolist()
@@ -326,7 +315,7 @@ class RunDir:
     }
     text = json.dumps(summary, indent=2)
     with self._writes("summary.json", self.path / "summary.json", len(text)):
-      _atomic_write(self.path / "summary.json", text)
+      fileio.atomic_write(self.path / "summary.json", text)
     if self._tb:
       self._tb.close()
     if self._wandb is not None:
