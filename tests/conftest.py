@@ -1,7 +1,24 @@
 """Shared fixtures: a scripted inverted-pendulum expert and its demonstrations."""
 import os
+from pathlib import Path
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+# A persistent XLA compilation cache shared by the suite and its subprocesses (they inherit
+# os.environ; tests that build a clean env for a subprocess add JAX_CACHE_ENV): the CLI runs
+# of one tiny config compile the same programs, and a second suite run reuses everything.
+# An entry is keyed by the program's HLO, the compile options, the flags and the jax/XLA
+# version, so a hit returns the executable that compiling would have produced (checked by
+# hand: one tiny CLI run, cache cold vs hit, gives the same metrics.jsonl; and the second run
+# of test_checkpoint_every_zero..., which must equal the first, reuses the first's programs).
+# SWIL_TEST_JAX_CACHE="" turns it off; any other value is the directory to use.
+JAX_CACHE_DIR = os.environ.get("SWIL_TEST_JAX_CACHE",
+                               str(Path(__file__).resolve().parent.parent / ".pytest_jax_cache"))
+JAX_CACHE_ENV = {"JAX_COMPILATION_CACHE_DIR": JAX_CACHE_DIR,
+                 "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+                 "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0",
+                 "JAX_COMPILATION_CACHE_MAX_SIZE": str(4 << 30)} if JAX_CACHE_DIR else {}
+os.environ.update(JAX_CACHE_ENV)
 
 import jax
 import numpy as np
@@ -10,6 +27,12 @@ import pytest
 from swil_jax import demos as demos_lib
 from swil_jax.probe import save_goal_demos
 from swil_jax.scripted import pendulum_rollout
+
+if JAX_CACHE_DIR:   # in case jax was imported before this file (its flags read the env then)
+  jax.config.update("jax_compilation_cache_dir", JAX_CACHE_DIR)
+  jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+  jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+  jax.config.update("jax_compilation_cache_max_size", 4 << 30)
 
 PENDULUM_EPISODE = 200
 
