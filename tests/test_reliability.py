@@ -211,7 +211,11 @@ def test_tensorboard_hides_the_killed_runs_tail_on_resume(tmp_path):
   for i, steps in enumerate((256, 456, 656), start=1):
     run.append_metrics({"chunk": i, "env_steps": steps, "q_loss": float(i)})
   run._tb.close()
-  time.sleep(1.1)   # tensorboardX names event files by the second
+  # tensorboardX names event files by the second (str(time.time())[:10]): wait until the
+  # clock has left the first file's second, so the second writer gets a file of its own.
+  first = next((tmp_path / "r" / "tb").iterdir()).name
+  while f".tfevents.{str(time.time())[:10]}." in first:
+    time.sleep(0.01)
   again = runlog.RunDir(str(tmp_path / "r"), cfg=cfg, seeds=1, resume=True)
   kept = again.truncate_metrics(456)
   assert [m["chunk"] for m in kept] == [1, 2]
@@ -657,17 +661,17 @@ def test_demo_sizes_must_match_the_env(tmp_path, obs, act, message):
 
 
 def test_shard_envs_needs_num_envs_divisible_by_the_device_count():
-  """Two real (forced) CPU devices; rejected by validate(), before the env is built."""
-  t = time.time()
+  """Two real (forced) CPU devices; rejected by validate(), before anything is compiled
+  (JAX_LOG_COMPILES=1: JAX logs "Compiling ..." to stderr for every XLA compilation)."""
   p = subprocess.run([sys.executable, "-m", "swil_jax.train", "--env", "inverted_pendulum",
                       "--backend", "positional", "--algo", "sac", "--shard_envs", "true",
                       "--num_envs", "3", "--learning_starts", "300"],
                      capture_output=True, text=True, timeout=120,
-                     env=dict(os.environ, JAX_PLATFORMS="cpu",
+                     env=dict(os.environ, JAX_PLATFORMS="cpu", JAX_LOG_COMPILES="1",
                               XLA_FLAGS="--xla_force_host_platform_device_count=2"))
   assert p.returncode == 2, p.stderr[-2000:]
   assert "error: shard_envs over 2 devices needs multiples of 2: num_envs (3) are not" in p.stderr
-  assert time.time() - t < 60
+  assert "Compiling " not in p.stderr, p.stderr[-2000:]
 
 
 # ============================================================================ part 4: cluster

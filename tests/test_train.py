@@ -3,7 +3,6 @@ import dataclasses
 import json
 import subprocess
 import sys
-import time
 
 import jax
 import numpy as np
@@ -95,11 +94,13 @@ def test_resumed_run_reproduces_uninterrupted_run(pendulum_demos, tmp_path):
                jax.device_get(resumed.policy_params))
 
 
-def _cli(*args, timeout=60):
-  t = time.time()
+def _cli(*args, timeout=600):   # a hang guard, not a speed check
+  """(exit code, stderr, whether anything was compiled): JAX_LOG_COMPILES=1 makes JAX log
+  a "Compiling ..." line to stderr for every XLA compilation (an event, not a clock)."""
   p = subprocess.run([sys.executable, "-m", "swil_jax.train", *args], capture_output=True,
-                     text=True, timeout=timeout, env={"JAX_PLATFORMS": "cpu", "PATH": ""})
-  return p.returncode, p.stderr, time.time() - t
+                     text=True, timeout=timeout,
+                     env={"JAX_PLATFORMS": "cpu", "PATH": "", "JAX_LOG_COMPILES": "1"})
+  return p.returncode, p.stderr, "Compiling " in p.stderr
 
 
 @pytest.mark.parametrize("args, message", [
@@ -114,9 +115,21 @@ def _cli(*args, timeout=60):
     (["--reward.space", "xyz"], "unknown reward.space 'xyz'"),
 ])
 def test_cli_rejects_bad_values_before_compiling(args, message):
-  rc, err, seconds = _cli(*args)
+  rc, err, compiled = _cli(*args)
   assert rc == 2 and message in err, err
-  assert seconds < 30  # import + validation only; nothing is built or compiled
+  assert not compiled, err   # import + validation only; nothing is built or compiled
+
+
+def test_compile_log_that_the_cli_checks_above_read_is_visible():
+  """Positive control for `not compiled`: after the CLI's own setup (main() on bad input,
+  whatever it filters), a compilation still prints its "Compiling ..." line."""
+  code = ("import jax.numpy as jnp\nfrom swil_jax import train\n"
+          "try:\n  train.main(['--num_envs', '0'])\nexcept SystemExit:\n  pass\n"
+          "print(jnp.ones(3) + 1)\n")
+  p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600,
+                     env={"JAX_PLATFORMS": "cpu", "PATH": "", "JAX_LOG_COMPILES": "1"})
+  assert p.returncode == 0 and "num_envs must be a positive integer" in p.stderr, p.stderr
+  assert "Compiling " in p.stderr, p.stderr
 
 
 def test_cli_refuses_existing_run_dir(tmp_path):
