@@ -3,7 +3,10 @@
 The device count is fixed when JAX starts, and other test files start JAX in this
 pytest process with one device, so every multi-device check runs in a subprocess
 with XLA_FLAGS=--xla_force_host_platform_device_count=4. Each subprocess prints one
-JSON line of measured numbers; the assertions are made here on those numbers.
+JSON line of measured numbers; the assertions are made here on those numbers. The
+4-device checks of the default suite (seeds, HLO, update hooks) share ONE subprocess
+(`four_devices`, a module fixture): Python, JAX and the env are started once, and each
+check reports its own numbers (or its own traceback) to its own test.
 
 Measured differences (JAX_ENABLE_X64=1 in the subprocess, tiny inverted_pendulum
 config of tests/test_train.py, 2 chunks). Under x64 the envs and activations are
@@ -30,33 +33,76 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import JAX_CACHE_ENV
+
 TESTS = Path(__file__).resolve().parent
+
+_HEADER = """
+import dataclasses, json, sys
+from swil_jax import sharding
+MULTI = sharding.maybe_initialize_distributed()   # before anything touches a device
+import jax, jax.numpy as jnp, numpy as np
+from jax.sharding import PartitionSpec as P
+sys.path.insert(0, {tests!r})
+from test_train import tiny
+from swil_jax import train as T, rollout, imitation as imitation_lib
+assert len(jax.local_devices()) == {devices}, jax.local_devices()
+assert jax.config.jax_enable_x64 == {x64}
+def out(**kw):
+  print(json.dumps(kw))
+"""
+
+
+def _subprocess(script: str, *, x64: bool, devices: int, timeout: int,
+                extra_env: dict | None = None) -> dict:
+  """Runs `script` in a fresh Python with `devices` CPU devices; returns its last JSON line."""
+  env = {k: v for k, v in os.environ.items() if not k.startswith(("XLA_", "JAX_"))}
+  env.update(JAX_PLATFORMS="cpu", XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}",
+             JAX_ENABLE_X64="1" if x64 else "0", **JAX_CACHE_ENV, **(extra_env or {}))
+  try:
+    p = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                       timeout=timeout, env=env, cwd=str(TESTS.parent))
+  except subprocess.TimeoutExpired as e:   # its message would repeat the whole script
+    err = e.stderr.decode(errors="replace") if isinstance(e.stderr, bytes) else e.stderr
+    pytest.fail(f"the {devices}-device subprocess ran past {timeout} s; stderr:\n"
+                f"{(err or '')[-3000:]}")
+  assert p.returncode == 0, p.stderr[-4000:]
+  return json.loads(p.stdout.strip().splitlines()[-1])
 
 
 def _run(body: str, *, x64: bool, devices: int = 4, timeout: int = 600,
          extra_env: dict | None = None) -> dict:
   """Runs `body` in a fresh Python with `devices` CPU devices; returns its last JSON line."""
-  script = textwrap.dedent("""
-      import dataclasses, json, sys
-      from swil_jax import sharding
-      MULTI = sharding.maybe_initialize_distributed()   # before anything touches a device
-      import jax, jax.numpy as jnp, numpy as np
-      from jax.sharding import PartitionSpec as P
-      sys.path.insert(0, {tests!r})
-      from test_train import tiny
-      from swil_jax import train as T, rollout, imitation as imitation_lib
-      assert len(jax.local_devices()) == {devices}, jax.local_devices()
-      assert jax.config.jax_enable_x64 == {x64}
-      def out(**kw):
-        print(json.dumps(kw))
-      """).format(tests=str(TESTS), devices=devices, x64=x64) + textwrap.dedent(body)
-  env = {k: v for k, v in os.environ.items() if not k.startswith(("XLA_", "JAX_"))}
-  env.update(JAX_PLATFORMS="cpu", XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}",
-             JAX_ENABLE_X64="1" if x64 else "0", **(extra_env or {}))
-  p = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                     timeout=timeout, env=env, cwd=str(TESTS.parent))
-  assert p.returncode == 0, p.stderr[-4000:]
-  return json.loads(p.stdout.strip().splitlines()[-1])
+  script = _HEADER.format(tests=str(TESTS), devices=devices, x64=x64) + textwrap.dedent(body)
+  return _subprocess(script, x64=x64, devices=devices, timeout=timeout, extra_env=extra_env)
+
+
+_PARTS = """
+import traceback
+results = {{}}
+for name, x64, body in {parts!r}:
+  # Each check in its own namespace, with its own `out`, under its own x64 setting (JAX
+  # reads the flag at trace time); an exception is that check's result, not the others'.
+  jax.config.update("jax_enable_x64", x64)
+  got = {{}}
+  try:
+    assert jax.config.jax_enable_x64 == x64
+    exec(compile(body, name, "exec"), dict(globals(), out=lambda **kw: got.update(kw)))
+    results[name] = got
+  except BaseException:
+    results[name] = {{"error": traceback.format_exc()[-4000:]}}
+print(json.dumps(results))
+"""
+
+
+def _run_parts(parts: list[tuple[str, bool, str]], *, devices: int = 4,
+               timeout: int = 1800) -> dict:
+  """Runs several bodies, (name, x64, body) in this order, in ONE fresh Python with
+  `devices` CPU devices; returns {name: what its `out(...)` got, or {"error": traceback}}."""
+  x64 = parts[0][1]
+  script = (_HEADER.format(tests=str(TESTS), devices=devices, x64=x64)
+            + _PARTS.format(parts=[(n, x, textwrap.dedent(b)) for n, x, b in parts]))
+  return _subprocess(script, x64=x64, devices=devices, timeout=timeout)
 
 
 # ----------------------------------------------------------------------------- seeds
@@ -80,8 +126,8 @@ out(spec=list(alpha.sharding.spec), devices=len(alpha.sharding.device_set),
 """
 
 
-def test_seed_sharding_over_four_devices_matches_one_device():
-  r = _run(SEEDS_BODY, x64=True)
+def test_seed_sharding_over_four_devices_matches_one_device(four_devices):
+  r = _part(four_devices, "seeds")
   # 8 seeds really are split 2 per device over 4 devices; the reference is one device.
   assert r["spec"] == ["seeds"] and r["devices"] == 4, r["spec"]
   assert r["shard_shapes"] == [[2]]
@@ -122,10 +168,10 @@ out(mode=layout.mode, collectives=collectives)
 """
 
 
-def test_seed_sharded_chunk_moves_only_the_metrics_between_devices():
+def test_seed_sharded_chunk_moves_only_the_metrics_between_devices(four_devices):
   """GSPMD keeps every seed on its device: the compiled chunk's only collectives are
   the all-gathers of the [8] per-seed metrics that the host reads."""
-  r = _run(HLO_BODY, x64=False)
+  r = _part(four_devices, "hlo")
   assert r["mode"] == "seeds"
   assert len(r["collectives"]) >= 10, r["collectives"]     # one per metric (12 for SAC)
   assert all(kind == "all-gather" and shapes and set(shapes) == {"8"}
@@ -354,14 +400,31 @@ out(d_rel=d_rel, moved=moved, alone_diff=alone_diff, s_rel=s_rel, replicated=rep
 """
 
 
-def test_update_hooks_average_gradients_over_the_axis():
-  r = _run(HOOKS_BODY, x64=True)
+def test_update_hooks_average_gradients_over_the_axis(four_devices):
+  r = _part(four_devices, "hooks")
   assert r["moved"] > 1e-5                      # the step did something
   assert r["alone_diff"] > 1e-6                 # one device's batch alone is another step
   assert r["d_rel"] < 1e-10, r["d_rel"]         # == the concatenated-batch step (measured ~1e-15)
   assert r["s_rel"] < 1e-10, r["s_rel"]         # mean (not sum) of identical grads and metrics
   assert r["replicated"]
   assert "q_loss" in r["metric_keys"]
+
+
+# ----------------------------------------------------------------------------- one subprocess
+
+@pytest.fixture(scope="module")
+def four_devices() -> dict:
+  """The default suite's 4-device checks in one subprocess (one Python + JAX start, one
+  env build; about the cost of the seed check alone): the x64 ones first, then the
+  float32 HLO check (x64 switched off before it is traced, as JAX_ENABLE_X64=0 would)."""
+  return _run_parts([("seeds", True, SEEDS_BODY), ("hooks", True, HOOKS_BODY),
+                     ("hlo", False, HLO_BODY)])
+
+
+def _part(results: dict, name: str) -> dict:
+  r = results[name]
+  assert "error" not in r, f"the {name!r} check raised in the subprocess:\n{r.get('error')}"
+  return r
 
 
 # ----------------------------------------------------------------------------- hosts
