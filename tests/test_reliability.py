@@ -256,8 +256,10 @@ def _tiny_config(demos: str) -> dict:
 
 @pytest.fixture(scope="module")
 def cli(tmp_path_factory):
-  """Runs `python -m swil_jax.train ARGS` with a shared persistent compilation cache."""
-  cache = tmp_path_factory.mktemp("jax_cache")
+  """Runs `python -m swil_jax.train ARGS` with a shared persistent compilation cache (the
+  suite's, tests/conftest.py, so a second suite run reuses these compiles too)."""
+  from conftest import JAX_CACHE_DIR
+  cache = JAX_CACHE_DIR or tmp_path_factory.mktemp("jax_cache")
   env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(cache),
              JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
              JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0",
