@@ -1,0 +1,73 @@
+"""The training step (`chunk`, the scan over update periods) and `evaluate` are traced,
+hence compiled, once per run: repeated calls with same-shaped inputs reuse the program.
+
+A retrace (a weak type, a Python scalar or a new pytree structure sneaking into the
+carried state or the eval keys) would compile the whole scan again on every call; on
+CPU that is seconds to minutes per chunk. Traces are counted on the Python side: the
+functions `train.make_train` returns are wrapped with counters before `jax.jit` sees them.
+"""
+import collections
+
+import jax
+import numpy as np
+import pytest
+
+from swil_jax import imitation as imitation_lib
+from swil_jax import rollout, train
+from swil_jax.config import EnvConfig, SACConfig, TrainConfig
+
+# 3 chunks of 32 env steps after a 32-step prefill, an evaluation after each chunk.
+TINY = TrainConfig(
+    env=EnvConfig(name="inverted_pendulum", backend="positional", episode_length=20),
+    sac=SACConfig(batch_size=16, policy_hidden=(8, 8), q_hidden=(8, 8)),
+    algo="sac", num_envs=2, total_steps=128, learning_starts=32, log_every=32,
+    eval_every=32, eval_episodes=1, buffer_size=128, checkpoint_every=32)
+
+
+def _counting(p: train.Pipeline, counts: collections.Counter) -> train.Pipeline:
+  def wrap(name, f):
+    def counted(*args):
+      counts[name] += 1   # runs once per trace, never in the compiled program
+      return f(*args)
+    return counted
+  return p._replace(init=wrap("init", p.init), chunk=wrap("chunk", p.chunk),
+                    evaluate=wrap("evaluate", p.evaluate))
+
+
+@pytest.fixture
+def counted_make_train(monkeypatch):
+  """train.make_train whose pipelines count their traces into the returned Counter."""
+  counts = collections.Counter()
+  make = train.make_train
+  monkeypatch.setattr(train, "make_train",
+                      lambda *a, **k: _counting(make(*a, **k), counts))
+  return counts
+
+
+@pytest.mark.parametrize("seeds", [1, 2])
+def test_train_traces_chunk_and_evaluate_once(counted_make_train, seeds):
+  r = train.train(TINY, seeds=seeds)
+  assert r.schedule.num_chunks == 3 and len(r.metrics) == 3
+  assert all("eval_return_mean" in m for m in r.metrics)   # evaluate ran 3 times
+  assert dict(counted_make_train) == {"init": 1, "chunk": 1, "evaluate": 1}
+
+
+def test_compiled_pipeline_reuses_its_programs_for_same_shaped_inputs(counted_make_train):
+  env = rollout.make_env(TINY.env)
+  o, a = rollout.obs_size(env), rollout.action_size(env)
+  imit = imitation_lib.make(TINY.algo, TINY, o, a)
+  expert = train.load_expert(TINY, o, a).transitions
+  pipe = train.compile_pipeline(train.make_train(TINY, env, env, imit))
+  keys, eval_keys = train._seed_keys(0, 2)
+  state = pipe.init(keys, expert)
+  returns = []
+  for c in range(4):
+    state, m = pipe.chunk(state, expert)   # the state carried out is the next call's input
+    k = jax.vmap(jax.random.fold_in, in_axes=(0, None))(eval_keys, c + 1)
+    returns.append(np.asarray(pipe.evaluate(state, k)))
+  assert all(np.all(np.isfinite(r)) for r in returns)
+  assert dict(counted_make_train) == {"init": 1, "chunk": 1, "evaluate": 1}
+  assert pipe.chunk._cache_size() == 1 and pipe.evaluate._cache_size() == 1
+  # A differently shaped input is a new program (the counter does see retraces).
+  pipe.evaluate(jax.tree.map(lambda x: x[:1], state), k[:1])
+  assert counted_make_train["evaluate"] == 2 and pipe.evaluate._cache_size() == 2
