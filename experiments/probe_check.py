@@ -4,7 +4,8 @@
 
 Arms, same 2 seeds, `swil_jax.probe.check_config` (2256 env steps): "sac" (ground-truth
 reward: the positive control), "swil" (the defaults), "zero" (SWIL reward x 0) and
-"flipped" (x -1). Writes experiments/results/probe_check_point_goal_<platform>.json with
+"flipped" (x -1); and SWIL's own check, `probe.swil_check_config` (9000 env steps, the
+potential reward on X = S): "potential", "potential-zero", "potential-flipped". Writes experiments/results/probe_check_point_goal_<platform>.json with
 the final normalized return per seed (eval / demo return) and whether each arm reaches
 the check's 0.45.
 """
@@ -23,27 +24,38 @@ import jax  # noqa: E402
 from swil_jax import probe, train  # noqa: E402
 from common import git_commit  # noqa: E402
 
-CHECK = 0.45
-ARMS = {"sac": ("sac", 1.0), "swil": ("swil", 1.0), "zero": ("swil", 0.0),
-        "flipped": ("swil", -1.0)}
+CHECK = 0.45          # tests/test_learning_check.py: CHECK
+SWIL_CHECK = 0.70     # tests/test_learning_check.py: SWIL_CHECK
+# arm: (config builder, algo, reward factor). The first four: `probe.check_config` (2256
+# steps, SWIL defaults); the last three: SWIL's own check, `probe.swil_check_config`.
+ARMS = {"sac": ("check", "sac", 1.0), "swil": ("check", "swil", 1.0),
+        "zero": ("check", "swil", 0.0), "flipped": ("check", "swil", -1.0),
+        "potential": ("swil_check", "swil", 1.0), "potential-zero": ("swil_check", "swil", 0.0),
+        "potential-flipped": ("swil_check", "swil", -1.0)}
+THRESHOLD = {"check": CHECK, "swil_check": SWIL_CHECK}
+BUILD = {"check": probe.check_config, "swil_check": probe.swil_check_config}
 
 
 def main() -> None:
   demos = probe.save_goal_demos(Path(tempfile.mkdtemp()) / "point_goal")
-  out = {"env": probe.NAME, "check": CHECK, "seeds": 2, "arms": {},
+  out = {"env": probe.NAME, "check": CHECK, "swil_check": SWIL_CHECK, "seeds": 2, "arms": {},
          "device": jax.devices()[0].device_kind, "platform": jax.devices()[0].platform,
          "versions": {"python": platform.python_version(), "jax": jax.__version__},
          "commit": git_commit(), "command": " ".join(sys.argv)}
-  for arm, (algo, scale) in ARMS.items():
-    cfg = probe.check_config(demos, algo=algo)
-    cfg = dataclasses.replace(cfg, reward=dataclasses.replace(cfg.reward, scale=scale))
+  for arm, (which, algo, m) in ARMS.items():
+    cfg = BUILD[which](demos, algo=algo)
+    cfg = dataclasses.replace(cfg, reward=dataclasses.replace(
+        cfg.reward, scale=cfg.reward.scale * m, offset=cfg.reward.offset * m))
     t0 = time.time()
     r = train.train(cfg, seeds=2)
     norm = r.normalized_return.tolist()
-    out["arms"][arm] = {"normalized_per_seed": norm, "normalized_mean": sum(norm) / 2,
-                        "passes": sum(norm) / 2 >= CHECK, "wall_seconds": time.time() - t0}
+    out["arms"][arm] = {"config": which, "env_steps": cfg.total_steps,
+                        "normalized_per_seed": norm, "normalized_mean": sum(norm) / 2,
+                        "passes": sum(norm) / 2 >= THRESHOLD[which],
+                        "threshold": THRESHOLD[which], "wall_seconds": time.time() - t0}
     print(arm, norm, flush=True)
   out["config"] = dataclasses.asdict(probe.check_config(demos))
+  out["swil_check_config"] = dataclasses.asdict(probe.swil_check_config(demos))
   path = Path(__file__).resolve().parent / "results" / f"probe_check_{probe.NAME}_{out['platform']}.json"
   path.write_text(json.dumps(out, indent=2))
   print(path)

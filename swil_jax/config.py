@@ -283,6 +283,23 @@ PRESETS: dict[str, dict[str, Any]] = {
             "utd_ratio": 0.25, "learning_starts": 2_000, "buffer_size": 100_000,
             "log_every": 4_000, "eval_every": 8_000, "checkpoint_every": 20_000,
             "eval_episodes": 4},
+    # SWIL that imitates in ~2 min on a CPU, with controls that fail (issue 13): the probe
+    # env point_goal (swil_jax/probe.py; its 4 scripted demos ship in data/point_goal),
+    # 9000 env steps, and the authors' pipeline changed where it failed on this probe:
+    # the Kantorovich-potential reward on standardized, unbounded slices with unit
+    # weights, the state space X = S, and a projection-net update every 4 env steps.
+    # tests/test_learning_check.py (via probe.swil_check_config) runs exactly this.
+    "probe": {"env": {"name": "point_goal", "backend": "positional", "episode_length": 50},
+              "algo": "swil", "num_demos": 4, "num_envs": 4, "total_steps": 9000,
+              "learning_starts": 256, "log_every": 500, "eval_every": 500,
+              "checkpoint_every": 3000, "eval_episodes": 8, "buffer_size": 10_000,
+              "utd_ratio": 1.0,
+              "sac": {"batch_size": 64, "alpha_lr": None, "policy_delay": 2},
+              "disc": {"batch_size": 64, "loss": "bce", "expert_label": 0, "bounded": False,
+                       "num_slices": 1, "update_every": 4},
+              "reward": {"num_atoms": 64, "form": "potential", "space": "s",
+                         "standardize": True, "atom_weight": "unit", "rule": "right",
+                         "relabel": False}},
 }
 
 

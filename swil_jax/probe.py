@@ -84,6 +84,18 @@ def check_config(demos: str, **kw):
   return dataclasses.replace(base, **kw)
 
 
+def swil_check_config(demos: str, **kw):
+  """SWIL's learning check on point_goal (tests/test_learning_check.py and
+  experiments/probe_check.py): the `probe` preset (swil_jax/config.py) with `demos` and
+  no checkpoints. Measured (CPU, 2 seeds): 1.06 / 0.99, reward zeroed 0.43 / 0.07,
+  flipped 0.02 / 0.02."""
+  import dataclasses
+  from swil_jax import config
+  cfg = config.config_from_dict(config.merge(config.PRESETS["probe"],
+                                             {"demos": str(demos), "checkpoint_every": 0}))
+  return dataclasses.replace(cfg, **kw)
+
+
 def save_goal_demos(path: str, episodes: int = 4, length: int = 50) -> str:
   """Writes `episodes` scripted point_goal demos of `length` steps to `path`."""
   import jax

@@ -9,10 +9,15 @@ return within 2256 env steps, mean over 2 vmapped seeds.
 
   positive control: SAC on the env reward passes it;
   negative controls: the SWIL reward zeroed, and sign-flipped, fail it;
-  SWIL: does not pass it yet at this budget (xfail, strict: the day it passes, this
-    test turns red and the xfail must go).
+  SWIL with the defaults: does not pass it at this budget (xfail, strict, slow).
 Measured on the 2-core CPU (normalized per seed, 2256 steps): SAC 0.60 / 0.70, SWIL with
 the defaults 0.17 / 0.18, zeroed 0.16 / 0.27, flipped 0.15 / 0.25.
+
+SWIL's own check (`probe.swil_check_config`: 9000 env steps, the Kantorovich-potential
+reward on the state space): SWIL reaches SWIL_CHECK, and the same run with its reward
+zeroed or sign-flipped does not. Measured (CPU, 2 seeds): 1.06 / 0.99; zeroed 0.43 / 0.07,
+flipped 0.02 / 0.02 (experiments/probe_check.py writes them to
+experiments/results/probe_check_point_goal_cpu.json).
 """
 import dataclasses
 
@@ -23,6 +28,7 @@ from swil_jax import probe, train
 from swil_jax.config import TrainConfig
 
 CHECK = 0.45
+SWIL_CHECK = 0.70
 
 
 def probe_config(demos: str, **kw) -> TrainConfig:
@@ -36,7 +42,8 @@ def normalized(cfg: TrainConfig) -> np.ndarray:
 
 
 def with_scale(cfg: TrainConfig, scale: float) -> TrainConfig:
-  return dataclasses.replace(cfg, reward=dataclasses.replace(cfg.reward, scale=scale))
+  return dataclasses.replace(cfg, reward=dataclasses.replace(
+      cfg.reward, scale=cfg.reward.scale * scale, offset=cfg.reward.offset * scale))
 
 
 def test_ground_truth_sac_passes_the_check(goal_demos):
@@ -56,3 +63,14 @@ def test_swil_reward_zeroed_or_flipped_fails_the_check(goal_demos, scale):
 def test_swil_passes_the_check(goal_demos):
   norm = normalized(probe_config(goal_demos))
   assert norm.mean() >= CHECK, norm
+
+
+def test_swil_potential_reward_passes_its_check(goal_demos):
+  norm = normalized(probe.swil_check_config(goal_demos))
+  assert norm.mean() >= SWIL_CHECK, norm
+
+
+@pytest.mark.parametrize("scale", [0.0, -1.0], ids=["zeroed", "flipped"])
+def test_swil_potential_reward_zeroed_or_flipped_fails_its_check(goal_demos, scale):
+  norm = normalized(with_scale(probe.swil_check_config(goal_demos), scale))
+  assert norm.mean() < SWIL_CHECK, norm
