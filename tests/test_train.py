@@ -69,6 +69,8 @@ def test_sac_with_ground_truth_reward_raises_return():
   assert last >= 150 and last > first + 50, (first, last)
 
 
+@pytest.mark.slow  # passes with the reward zeroed too (issue 13): SWIL's learning claim and
+# its failing controls are tests/test_learning_check.py (point_goal); kept as an end-to-end run
 def test_swil_from_scripted_demos_raises_return_toward_demos(pendulum_demos):
   r = train.train(tiny(pendulum_demos, total_steps=2756), seeds=1)
   demo_return = 200.0  # the scripted expert balances all 200 steps (conftest)
