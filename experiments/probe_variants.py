@@ -1,0 +1,56 @@
+"""One-factor variants of `--preset probe` on point_goal (the ad-hoc runs behind
+docs/swil_pipeline.md's session-4 probe table), printed, not written to JSON.
+
+  python experiments/probe_variants.py potential,transport,replacement,potential-sa
+  python experiments/probe_variants.py potential --arms 1,0,-1 --steps 9000
+
+Each variant is the `probe` preset (swil_jax/config.py) with one change; an arm multiplies
+the whole SWIL reward (scale and offset). 2 seeds vmapped; prints the final normalized
+return per seed and the wall time.
+"""
+import argparse
+import dataclasses
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from swil_jax import config, probe, train  # noqa: E402
+
+VARIANTS = {
+    "potential": {},                                          # the preset itself
+    "transport": {"reward": {"form": "transport"}},
+    "replacement": {"reward": {"form": "replacement"}},
+    "potential-sa": {"reward": {"space": "sa"}},
+    "potential-disc-every-100": {"disc": {"update_every": 100}},
+    "potential-1/n": {"reward": {"atom_weight": "1/n"}},
+}
+
+
+def main() -> None:
+  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+  p.add_argument("variants", help=", ".join(VARIANTS))
+  p.add_argument("--arms", default="1")
+  p.add_argument("--steps", type=int, default=None, help="default: the preset's")
+  a = p.parse_args()
+  demos = probe.save_goal_demos(Path(tempfile.mkdtemp()) / "point_goal")
+  for name in a.variants.split(","):
+    if name not in VARIANTS:
+      p.error(f"unknown variant {name!r}; valid: {', '.join(VARIANTS)}")
+    for m in (float(x) for x in a.arms.split(",")):
+      over = config.merge(VARIANTS[name], {"demos": demos, "checkpoint_every": 0})
+      if a.steps:
+        over["total_steps"] = a.steps
+      cfg = config.config_from_dict(config.merge(config.PRESETS["probe"], over))
+      cfg = dataclasses.replace(cfg, reward=dataclasses.replace(
+          cfg.reward, scale=cfg.reward.scale * m, offset=cfg.reward.offset * m))
+      t0 = time.time()
+      r = train.train(cfg, seeds=2)
+      print(f"{name} x{m:g}: {[round(x, 2) for x in r.normalized_return.tolist()]} "
+            f"({time.time() - t0:.0f} s)", flush=True)
+
+
+if __name__ == "__main__":
+  main()
