@@ -16,7 +16,6 @@ the best eval of the run (see its policy.json), which may come before the end.
 """
 import argparse
 import json
-import math
 import pathlib
 import sys
 from typing import Optional

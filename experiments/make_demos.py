@@ -25,7 +25,6 @@ _T0 = time.monotonic()
 
 # pylint: disable=g-import-not-at-top,wrong-import-position
 import argparse
-import datetime
 import importlib.metadata
 import os
 import pathlib
@@ -36,7 +35,6 @@ import sys
 from typing import Callable, NamedTuple, Optional
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from swil_jax import brax_compat

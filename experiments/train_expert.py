@@ -37,14 +37,12 @@ import contextlib
 import dataclasses
 import datetime
 import importlib.metadata
-import json
 import math
 import os
 import pathlib
 import platform
 import shlex
 import sys
-import tempfile
 from typing import Any, Optional, Union
 
 import jax

@@ -17,7 +17,6 @@ state's `env_steps` stays 0 and the metrics report `bc_steps` (gradient steps so
 the schedule has `num_envs = 0`, hence 0 env steps per chunk. Evaluation is the
 trainer's usual deterministic rollout.
 """
-import dataclasses
 import math
 from typing import Any
 

@@ -51,7 +51,7 @@ import pathlib
 import re
 import shlex
 import sys
-from typing import Any, NamedTuple, Optional, Sequence
+from typing import NamedTuple, Optional, Sequence
 
 import numpy as np
 

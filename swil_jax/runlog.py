@@ -28,7 +28,6 @@ from pathlib import Path
 from typing import Any, Iterator, Optional
 
 import jax
-import numpy as np
 
 from swil_jax import fileio
 from swil_jax.checkpoint import DiskFull, free_bytes, is_disk_full, mb, state_bytes

@@ -1,5 +1,4 @@
 """Behaviour cloning: losses vs NumPy, warm start of SAC's policy, and the --algo bc pipeline."""
-import dataclasses
 
 import jax
 import jax.numpy as jnp

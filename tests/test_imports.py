@@ -136,3 +136,14 @@ def test_only_the_entry_points_import_train():
                          f"may import it, but these do: "
                          + ", ".join(f"{m} (line {n})" for m, n in sorted(importers.items())))
 
+
+
+def test_ruff_is_clean():
+  """The lint rules of pyproject.toml's [tool.ruff] hold on the whole tree."""
+  import shutil
+  import subprocess
+  root = pathlib.Path(__file__).resolve().parent.parent
+  ruff = shutil.which("ruff") or str(pathlib.Path(sys.executable).parent / "ruff")
+  out = subprocess.run([ruff, "check", "swil_jax", "tests", "experiments"], cwd=root,
+                       capture_output=True, text=True, timeout=120)
+  assert out.returncode == 0, out.stdout + out.stderr

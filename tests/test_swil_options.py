@@ -5,8 +5,6 @@ reward.rule (nearest / right neighbour), reward.atom_weight (unit / 1/n), disc.b
 sac.policy_delay, reward.relabel False (reward stored at collection) and
 reward.absorbing (DAC's absorbing states for SWIL).
 """
-import dataclasses
-import functools
 import itertools
 
 import jax
