@@ -62,6 +62,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from swil_jax import optim
 from swil_jax.config import BaselineConfig
 from swil_jax import discriminator, imitation_reward, spaces
 from swil_jax.imitation_reward import PolicyContext
@@ -197,10 +198,8 @@ def _step(optimizer: optax.GradientTransformation, state: discriminator.DiscStat
           loss_fn: Callable[[Any], tuple[jax.Array, tuple[Any, Metrics]]]
           ) -> tuple[discriminator.DiscState, Metrics]:
   """One Adam step on loss_fn(params) -> (loss, (new non-param variables, metrics))."""
-  params = state.variables["params"]
-  grads, (rest, metrics) = jax.grad(loss_fn, has_aux=True)(params)
-  updates, opt_state = optimizer.update(grads, state.opt_state, params)
-  params = optax.apply_updates(params, updates)
+  params, opt_state, _, (rest, metrics) = optim.gradient_step(
+      loss_fn, state.variables["params"], state.opt_state, optimizer)
   return state.replace(variables={**rest, "params": params}, opt_state=opt_state), metrics
 
 

@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from swil_jax import optim
 from swil_jax.config import BCConfig
 from swil_jax import demos as demos_lib
 from swil_jax import rollout
@@ -84,11 +85,9 @@ def bc_update(nets: sac_lib.SACNetworks, sac_state: sac_lib.SACState, opt_state:
               optimizer: optax.GradientTransformation, batch: Transition, *, loss: str
               ) -> tuple[sac_lib.SACState, Any, Metrics]:
   """One optimizer step of the BC loss; returns (sac_state, opt_state, metrics)."""
-  grads, metrics = jax.grad(
-      lambda p: bc_loss(nets, sac_state, p, batch, loss=loss), has_aux=True)(
-          sac_state.policy_params)
-  updates, opt_state = optimizer.update(grads, opt_state, sac_state.policy_params)
-  params = optax.apply_updates(sac_state.policy_params, updates)
+  params, opt_state, _, metrics = optim.gradient_step(
+      lambda p: bc_loss(nets, sac_state, p, batch, loss=loss), sac_state.policy_params,
+      opt_state, optimizer)
   return sac_state.replace(policy_params=params), opt_state, metrics
 
 

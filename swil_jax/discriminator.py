@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from swil_jax import optim
 from swil_jax import config as config_lib
 from swil_jax.config import DiscConfig
 
@@ -183,9 +184,8 @@ def update(nets: DiscNets, state: DiscState, x_policy: jax.Array, x_expert: jax.
     sw = jnp.mean((jnp.sort(p, axis=0) - jnp.sort(e, axis=0)) ** 2)
     return base + cfg.gradient_penalty * gp, (new_rest, base, gp, sw)
 
-  grads, (new_rest, base, gp, sw) = jax.grad(loss_fn, has_aux=True)(state.variables["params"])
-  grads, new_rest = mean(grads), mean(new_rest)
-  updates, opt_state = nets.optimizer.update(grads, state.opt_state, state.variables["params"])
-  params = optax.apply_updates(state.variables["params"], updates)
+  params, opt_state, _, (new_rest, base, gp, sw) = optim.gradient_step(
+      loss_fn, state.variables["params"], state.opt_state, nets.optimizer, reduce=mean)
+  new_rest = mean(new_rest)
   new_state = state.replace(variables={"params": params, **new_rest}, opt_state=opt_state)
   return new_state, mean({"disc_loss": base, "disc_gp": gp, "disc_sw2": sw})

@@ -38,6 +38,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from swil_jax import optim
 from swil_jax.config import PPOConfig
 from swil_jax import demos as demos_lib
 from swil_jax import replay as replay_lib
@@ -318,10 +319,10 @@ def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: ImitationReward, *,
 
     def minibatch_step(carry, mb):
       params, opt_state = carry
-      grads, m = jax.grad(ppo_loss, argnums=2, has_aux=True)(
-          nets, value_net, params, state.sac, mb, pcfg)
-      updates, opt_state = optimizer.update(grads, opt_state, params)
-      return (optax.apply_updates(params, updates), opt_state), m
+      params, opt_state, _, m = optim.gradient_step(
+          lambda p: ppo_loss(nets, value_net, p, state.sac, mb, pcfg), params, opt_state,
+          optimizer)
+      return (params, opt_state), m
 
     def epoch(carry, k):
       perm = jax.random.permutation(k, batch)

@@ -104,5 +104,6 @@ def save_goal_demos(path: str, episodes: int = 4, length: int = 50) -> str:
   flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), traj)
   ids = np.repeat(np.arange(episodes, dtype=np.int32), length)
   demos_lib.save_demos(path, flat, ids, {"env": NAME, "backend": "none",
-                                         "produced_by": "swil_jax.probe.goal_controller"})
+                                         "produced_by": "swil_jax.probe.goal_controller",
+                                         "expert": "scripted goal controller"})
   return str(path)

@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from swil_jax import optim
 from swil_jax.config import SACConfig
 from swil_jax.types import Metrics, Params, Transition
 
@@ -378,12 +379,8 @@ def update(nets: SACNetworks, state: SACState, batch: Transition,
     loss = jnp.sum(jnp.mean(jnp.square(q - target[:, None]), axis=0))
     return loss, q
 
-  (q_loss, q), q_grads = jax.value_and_grad(q_loss_fn, has_aux=True)(
-      state.q_params)
-  q_grads = mean(q_grads)
-  q_updates, q_opt_state = q_opt.update(q_grads, state.q_opt_state,
-                                        state.q_params)
-  q_params = optax.apply_updates(state.q_params, q_updates)
+  q_params, q_opt_state, q_loss, q = optim.gradient_step(
+      q_loss_fn, state.q_params, state.q_opt_state, q_opt, reduce=mean)
 
   # Actor, on the updated critic.
   def policy_loss_fn(policy_params):
@@ -391,25 +388,18 @@ def update(nets: SACNetworks, state: SACState, batch: Transition,
     q_pi = jnp.min(nets.q.apply(q_params, obs, action), axis=-1)
     return jnp.mean(alpha * log_prob - q_pi), log_prob
 
-  (policy_loss, log_prob), policy_grads = jax.value_and_grad(
-      policy_loss_fn, has_aux=True)(state.policy_params)
-  policy_grads = mean(policy_grads)
-  policy_updates, policy_opt_state = policy_opt.update(
-      policy_grads, state.policy_opt_state, state.policy_params)
-  policy_params = optax.apply_updates(state.policy_params, policy_updates)
+  policy_params, policy_opt_state, policy_loss, log_prob = optim.gradient_step(
+      policy_loss_fn, state.policy_params, state.policy_opt_state, policy_opt, reduce=mean)
 
   # Temperature: drives the entropy -E[log pi] toward target_entropy.
   target_entropy = -cfg.target_entropy_scale * nets.action_size
   entropy_gap = jax.lax.stop_gradient(log_prob + target_entropy)
 
   def alpha_loss_fn(log_alpha):
-    return -jnp.mean(jnp.exp(log_alpha) * entropy_gap)
+    return -jnp.mean(jnp.exp(log_alpha) * entropy_gap), None
 
-  alpha_loss, alpha_grad = jax.value_and_grad(alpha_loss_fn)(state.log_alpha)
-  alpha_grad = mean(alpha_grad)
-  alpha_updates, alpha_opt_state = alpha_opt.update(
-      alpha_grad, state.alpha_opt_state, state.log_alpha)
-  log_alpha = optax.apply_updates(state.log_alpha, alpha_updates)
+  log_alpha, alpha_opt_state, alpha_loss, _ = optim.gradient_step(
+      alpha_loss_fn, state.log_alpha, state.alpha_opt_state, alpha_opt, reduce=mean)
 
   if cfg.policy_delay > 1:   # actor and temperature step on every policy_delay-th update
     step_actor = state.steps % cfg.policy_delay == 0

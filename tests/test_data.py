@@ -24,6 +24,7 @@ import pytest
 
 from swil_jax import brax_compat
 from swil_jax import demos as demos_lib
+from swil_jax import probe  # registers point_goal with brax
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 # SWIL_DATA_DIR checks another tree in the same layout (e.g. an unpacked GPU
@@ -33,6 +34,13 @@ SHIPPED = sorted(p.name for p in DATA.iterdir()
                  if (p / demos_lib.DEMOS_FILE).is_file()) if DATA.is_dir() else []
 NUM_EPISODES = 10
 EPISODE_LENGTH = 1000
+# Backend the demos were rolled out on: locomotion experts on MJX; the scripted pendulum
+# demos on the positional backend of its CPU job; the probe env has no physics ("none").
+BACKEND = {"inverted_pendulum": "positional", probe.NAME: "none"}
+# (episodes, steps) where they differ from NUM_EPISODES x EPISODE_LENGTH: --preset probe's demos.
+SHAPE = {probe.NAME: (4, 50)}
+# Scripted experts: their actions are checked exactly.
+SCRIPTED = {"inverted_pendulum": "pendulum", probe.NAME: "goal"}
 
 
 def _load_script(name: str):
@@ -71,10 +79,9 @@ def _demos(name: str) -> demos_lib.Demos:
 @pytest.mark.parametrize("name", _shipped_params())
 def test_shipped_demos_match_their_env(name):
   demos = _demos(name)
-  # Locomotion experts are rolled out on MJX; the scripted pendulum demos on the positional
-  # backend of the CPU main job. Sizes do not depend on the backend.
+  # Sizes do not depend on the backend (BACKEND: which one made the demos).
   backend = demos.metadata["backend"]
-  assert backend == ("positional" if name == "inverted_pendulum" else "mjx")
+  assert backend == BACKEND.get(name, "mjx")
   env = _env(name, backend)
   # Raises DemoError if O or A differs from the env's.
   demos_lib.load_demos(DATA / name, env_name=name,
@@ -99,8 +106,9 @@ def test_recorded_returns_are_the_reward_sums(name):
 @pytest.mark.parametrize("name", _shipped_params())
 def test_full_episodes_with_true_next_states(name):
   demos = _demos(name)
-  assert demos.num_episodes == NUM_EPISODES
-  assert list(demos.episode_lengths) == [EPISODE_LENGTH] * NUM_EPISODES
+  episodes, length = SHAPE.get(name, (NUM_EPISODES, EPISODE_LENGTH))
+  assert demos.num_episodes == episodes
+  assert list(demos.episode_lengths) == [length] * episodes
   assert demos.terminations.sum() == 0
   last = np.cumsum(demos.episode_lengths) - 1
   np.testing.assert_array_equal(np.flatnonzero(demos.truncations), last)
@@ -116,9 +124,10 @@ def test_full_episodes_with_true_next_states(name):
 @pytest.mark.parametrize("name", _shipped_params())
 def test_shipped_expert_policy_reproduces_the_actions(name):
   demos = _demos(name)
-  if name == "inverted_pendulum":  # the scripted controller is the expert: exact actions
+  if name in SCRIPTED:  # the scripted controller is the expert: exact actions
     from swil_jax.scripted import pendulum_controller
-    np.testing.assert_allclose(np.asarray(pendulum_controller(demos.observations)),
+    controller = {"pendulum": pendulum_controller, "goal": probe.goal_controller}[SCRIPTED[name]]
+    np.testing.assert_allclose(np.asarray(controller(demos.observations)),
                                demos.actions, rtol=1e-6, atol=1e-7)
     return
   policy = brax_compat.load_policy(DATA / name / "expert_policy")
@@ -137,7 +146,7 @@ def test_shipped_expert_policy_reproduces_the_actions(name):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", _shipped_params())
 def test_replayed_expert_return_within_10_percent(name):
-  if name == "inverted_pendulum":
+  if name in SCRIPTED:
     pytest.skip("scripted expert: its actions are checked exactly above")
   demos = _demos(name)
   meta = demos.metadata
