@@ -237,13 +237,14 @@ class Layout:
                         is_leaf=lambda x: isinstance(x, NamedSharding))
 
   def pipeline(self, cfg: Any, env: Any, eval_env: Any, imit: Any, *,
-               build: PipelineBuilder = offpolicy.make_train) -> Pipeline:
+               build: Optional[PipelineBuilder] = None) -> Pipeline:
     """The compiled Pipeline of this layout (keys [S], state, metrics).
 
     build: the learner, make_pipeline(cfg, env, eval_env, imit, axis_name=, axis_size=)
       -> a one-seed Pipeline; the "envs" layout passes the axis (its state must be a
-      `pipeline.TrainState`).
+      `pipeline.TrainState`). None: `offpolicy.make_train`, looked up at call time.
     """
+    build = build or offpolicy.make_train
     if self.mode == "envs":
       return make_env_sharded_pipeline(cfg, env, eval_env, imit, self.mesh, build=build)
     return compile_pipeline(build(cfg, env, eval_env, imit),

@@ -8,7 +8,7 @@ only the demos show. The check: the final deterministic eval reaches CHECK of th
 return within 2256 env steps, mean over 2 vmapped seeds.
 
   positive control: SAC on the env reward passes it;
-  negative controls: the SWIL reward zeroed, and sign-flipped, fail it;
+  negative controls: the SWIL reward zeroed, and sign-flipped, fail it (slow-marked);
   SWIL with the defaults: does not pass it at this budget (xfail, strict, slow).
 Measured on the 2-core CPU (normalized per seed, 2256 steps): SAC 0.60 / 0.70, SWIL with
 the defaults 0.17 / 0.18, zeroed 0.16 / 0.27, flipped 0.15 / 0.25.
@@ -51,6 +51,8 @@ def test_ground_truth_sac_passes_the_check(goal_demos):
   assert norm.mean() >= CHECK, norm
 
 
+@pytest.mark.slow  # controls of a SWIL config that fails anyway; SWIL's own check below has its
+# failing controls in the default suite
 @pytest.mark.parametrize("scale", [0.0, -1.0], ids=["zeroed", "flipped"])
 def test_swil_reward_zeroed_or_flipped_fails_the_check(goal_demos, scale):
   norm = normalized(with_scale(probe_config(goal_demos), scale))

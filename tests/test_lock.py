@@ -179,6 +179,7 @@ def test_a_second_trainer_on_a_live_run_dir_is_refused_and_the_first_finishes(
   assert (run / "summary.json").exists() and not (run / LOCK_FILE).exists()
 
 
+@pytest.mark.slow  # in-process: test_another_process_holding_the_lock_..._is_stale (CI time)
 def test_a_sigkilled_runs_stale_lock_does_not_block_resume(cli, short_config, tmp_path):
   run = tmp_path / "run"
   p = _gated(cli, 2, "--config", short_config, "--out", run)   # chunk 1 done

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from swil_jax import imitation as imitation_lib
-from swil_jax import rollout, train
+from swil_jax import offpolicy, rollout, train
 from swil_jax.config import EnvConfig, SACConfig, TrainConfig
 
 # 3 chunks of 32 env steps after a 32-step prefill, an evaluation after each chunk.
@@ -38,13 +38,15 @@ def _counting(p: train.Pipeline, counts: collections.Counter) -> train.Pipeline:
 def counted_make_train(monkeypatch):
   """train.make_train whose pipelines count their traces into the returned Counter."""
   counts = collections.Counter()
-  make = train.make_train
-  monkeypatch.setattr(train, "make_train",
-                      lambda *a, **k: _counting(make(*a, **k), counts))
+  make = offpolicy.make_train
+  counted = lambda *a, **k: _counting(make(*a, **k), counts)
+  monkeypatch.setattr(offpolicy, "make_train", counted)   # what train() builds with
+  monkeypatch.setattr(train, "make_train", counted)       # the re-export, used below
   return counts
 
 
-@pytest.mark.parametrize("seeds", [1, 2])
+# 2 seeds is the same program shape with a leading seed axis; slow-marked for the suite's time.
+@pytest.mark.parametrize("seeds", [1, pytest.param(2, marks=pytest.mark.slow)])
 def test_train_traces_chunk_and_evaluate_once(counted_make_train, seeds):
   r = train.train(TINY, seeds=seeds)
   assert r.schedule.num_chunks == 3 and len(r.metrics) == 3
