@@ -420,18 +420,20 @@ def _check_atoms(policy_atoms: jax.Array, expert_atoms: jax.Array,
 def _replacement_terms(policy_atoms: jax.Array, matched: jax.Array,
                        x: jax.Array, method: Optional[str],
                        rule: str = "nearest",
-                       form: str = "replacement") -> tuple[jax.Array, jax.Array]:
+                       form: str = "replacement") -> tuple[Optional[jax.Array], jax.Array]:
   """Rank of the replaced atom and n * (change of W2^2), per slice: [K, B].
 
-  form="transport": the second output is (x - e)^2 instead (see FORMS).
+  form="transport": the second output is (x - e)^2 instead; form="potential":
+  phi(x) - max_k phi(a_k) and no rank (None) (see FORMS).
   """
+  if form == "potential":   # phi(x) - max_k phi(a_k): reward >= 0 on the policy's atoms
+    # (no replaced atom: the potential needs only its own search, so rank is None)
+    phi_x, phi_atoms = kantorovich_potential(policy_atoms, matched, x, method)
+    return None, phi_x - jnp.max(phi_atoms, axis=-1, keepdims=True)
   rank, a_near = nearest_atom(policy_atoms, x, method=method, rule=rule)
   e_near = jnp.take_along_axis(matched, rank, axis=-1)
   if form == "transport":
     return rank, jnp.square(x - e_near)
-  if form == "potential":   # phi(x) - max_k phi(a_k): reward >= 0 on the policy's atoms
-    phi_x, phi_atoms = kantorovich_potential(policy_atoms, matched, x, method)
-    return rank, phi_x - jnp.max(phi_atoms, axis=-1, keepdims=True)
   # (x - e)^2 - (a - e)^2, factored to avoid cancellation when x ~ a.
   return rank, (x - a_near) * (x + a_near - 2.0 * e_near)
 
