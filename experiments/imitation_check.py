@@ -23,13 +23,13 @@ experiments/results/imitation_ablation.md, the table of every variant's swil arm
 Pass criteria (issue 13): swil mean normalized >= 0.70 and both controls <= 0.40.
 """
 import argparse
-import dataclasses
 import json
 import os
 import time
 from pathlib import Path
 
 import common
+from swil_jax import config
 import jax
 import numpy as np
 
@@ -97,9 +97,8 @@ def variant_config(env: str, variant: str, arm: str, a: argparse.Namespace):
     merged = common.train._merge(common.train._merge(common.train.PRESETS["authors"], over),
                                  common.train.PRESETS["cpu"])
   cfg = common.train.config_from_dict(common.train._merge(merged, base))
-  m = ARMS[arm]   # the whole SWIL reward (offset included) is multiplied by the arm's factor
-  return dataclasses.replace(cfg, reward=dataclasses.replace(
-      cfg.reward, scale=cfg.reward.scale * m, offset=cfg.reward.offset * m))
+  # the whole SWIL reward (offset included) is multiplied by the arm's factor
+  return config.with_reward_factor(cfg, ARMS[arm])
 
 
 def cell_name(env: str, variant: str, arm: str) -> str:

@@ -21,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import jax  # noqa: E402
 
-from swil_jax import probe, train  # noqa: E402
+from swil_jax import config, probe, train  # noqa: E402
 from common import git_commit  # noqa: E402
 
 CHECK = 0.45          # tests/test_learning_check.py: CHECK
@@ -43,9 +43,7 @@ def main() -> None:
          "versions": {"python": platform.python_version(), "jax": jax.__version__},
          "commit": git_commit(), "command": " ".join(sys.argv)}
   for arm, (which, algo, m) in ARMS.items():
-    cfg = BUILD[which](demos, algo=algo)
-    cfg = dataclasses.replace(cfg, reward=dataclasses.replace(
-        cfg.reward, scale=cfg.reward.scale * m, offset=cfg.reward.offset * m))
+    cfg = config.with_reward_factor(BUILD[which](demos, algo=algo), m)
     t0 = time.time()
     r = train.train(cfg, seeds=2)
     norm = r.normalized_return.tolist()

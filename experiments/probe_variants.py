@@ -6,10 +6,13 @@ docs/swil_pipeline.md's session-4 probe table), printed, not written to JSON.
 
 Each variant is the `probe` preset (swil_jax/config.py) with one change; an arm multiplies
 the whole SWIL reward (scale and offset). 2 seeds vmapped; prints the final normalized
-return per seed and the wall time.
+return per seed and the wall time, and writes them to
+experiments/results/probe_variants_point_goal_<platform>.json.
 """
 import argparse
 import dataclasses
+import json
+import platform
 import sys
 import tempfile
 import time
@@ -17,6 +20,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+import jax  # noqa: E402
+from common import git_commit  # noqa: E402
 from swil_jax import config, probe, train  # noqa: E402
 
 VARIANTS = {
@@ -36,6 +41,10 @@ def main() -> None:
   p.add_argument("--steps", type=int, default=None, help="default: the preset's")
   a = p.parse_args()
   demos = probe.save_goal_demos(Path(tempfile.mkdtemp()) / "point_goal")
+  out = {"env": probe.NAME, "seeds": 2, "runs": [], "device": jax.devices()[0].device_kind,
+         "platform": jax.devices()[0].platform,
+         "versions": {"python": platform.python_version(), "jax": jax.__version__},
+         "commit": git_commit(), "command": " ".join(sys.argv)}
   for name in a.variants.split(","):
     if name not in VARIANTS:
       p.error(f"unknown variant {name!r}; valid: {', '.join(VARIANTS)}")
@@ -44,12 +53,19 @@ def main() -> None:
       if a.steps:
         over["total_steps"] = a.steps
       cfg = config.config_from_dict(config.merge(config.PRESETS["probe"], over))
-      cfg = dataclasses.replace(cfg, reward=dataclasses.replace(
-          cfg.reward, scale=cfg.reward.scale * m, offset=cfg.reward.offset * m))
+      cfg = config.with_reward_factor(cfg, m)
       t0 = time.time()
       r = train.train(cfg, seeds=2)
-      print(f"{name} x{m:g}: {[round(x, 2) for x in r.normalized_return.tolist()]} "
-            f"({time.time() - t0:.0f} s)", flush=True)
+      norm = r.normalized_return.tolist()
+      out["runs"].append({"variant": name, "reward_factor": m, "env_steps": cfg.total_steps,
+                          "normalized_per_seed": norm, "wall_seconds": time.time() - t0,
+                          "config": dataclasses.asdict(cfg)})
+      print(f"{name} x{m:g}: {[round(x, 2) for x in norm]} ({time.time() - t0:.0f} s)",
+            flush=True)
+  path = (Path(__file__).resolve().parent / "results"
+          / f"probe_variants_{probe.NAME}_{out['platform']}.json")
+  path.write_text(json.dumps(out, indent=2))
+  print(path)
 
 
 if __name__ == "__main__":

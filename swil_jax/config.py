@@ -303,6 +303,13 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
+def with_reward_factor(cfg: "TrainConfig", factor: float) -> "TrainConfig":
+  """cfg with its whole SWIL reward (scale and offset) multiplied by `factor`: the
+  learning checks' controls (0: reward zeroed, -1: sign-flipped)."""
+  return dataclasses.replace(cfg, reward=dataclasses.replace(
+      cfg.reward, scale=cfg.reward.scale * factor, offset=cfg.reward.offset * factor))
+
+
 def merge(a: dict, b: dict) -> dict:
   """Nested dict `a` overridden by `b` (mappings merged key by key, other values replaced)."""
   out = dict(a)

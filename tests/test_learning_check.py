@@ -19,12 +19,11 @@ zeroed or sign-flipped does not. Measured (CPU, 2 seeds): 1.06 / 0.99; zeroed 0.
 flipped 0.02 / 0.02 (experiments/probe_check.py writes them to
 experiments/results/probe_check_point_goal_cpu.json).
 """
-import dataclasses
 
 import numpy as np
 import pytest
 
-from swil_jax import probe, train
+from swil_jax import config, probe, train
 from swil_jax.config import TrainConfig
 
 CHECK = 0.45
@@ -41,9 +40,7 @@ def normalized(cfg: TrainConfig) -> np.ndarray:
   return r.normalized_return
 
 
-def with_scale(cfg: TrainConfig, scale: float) -> TrainConfig:
-  return dataclasses.replace(cfg, reward=dataclasses.replace(
-      cfg.reward, scale=cfg.reward.scale * scale, offset=cfg.reward.offset * scale))
+with_scale = config.with_reward_factor
 
 
 def test_ground_truth_sac_passes_the_check(goal_demos):
