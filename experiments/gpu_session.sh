@@ -3,6 +3,11 @@
 #   bash experiments/gpu_session.sh bench            # throughput: humanoid, ours vs Brax SAC
 #   bash experiments/gpu_session.sh table ant,humanoid  # Table 1 cells: SWIL, 1 demo, 5 seeds,
 #        one process per env; ALGOS, DEMOS, PRESET (fast), STEPS, CELL_S override
+#   bash experiments/gpu_session.sh imitation authors-potential-std,sac-env-reward
+#        experiments/imitation_check.py at a GPU budget (UTD, STEPS, SEEDS, EVAL_EVERY),
+#        one process per (variant, arm), all at once; ARMS (swil,zero,flipped); a variant
+#        named NAME:ARM+ARM runs only those arms (sac-env-reward:swil). Run dirs (metrics.jsonl)
+#        come back even when CELL_S cuts a run.
 # The caller prepends the wheel install line of ../shared/gpu/README.md.
 set -u
 : "${OUT:?}"
@@ -28,4 +33,21 @@ case "$what" in
     wait
     tail -n 3 /tmp/res/table1/logs/*.log
     tar czf "$OUT/table1.tgz" -C /tmp/res table1 ;;
+  imitation)
+    export XLA_PYTHON_CLIENT_PREALLOCATE=false
+    mkdir -p /tmp/res/logs /tmp/runs
+    for spec in ${1//,/ }; do
+      v=${spec%%:*}; arms=${ARMS:-swil,zero,flipped}
+      [[ $spec == *:* ]] && arms=${spec#*:}
+      for arm in ${arms//[,+]/ }; do
+        timeout -k 10 "${CELL_S:-540}" python3 experiments/imitation_check.py --variants "$v" \
+          --arms "$arm" --utd "${UTD:-1}" --steps "${STEPS:-300000}" --seeds "${SEEDS:-2}" \
+          --eval-every "${EVAL_EVERY:-25000}" --results /tmp/res --work /tmp/runs \
+          > "/tmp/res/logs/$v-$arm.log" 2>&1 &
+      done
+    done
+    wait
+    tail -n 4 /tmp/res/logs/*.log
+    (cd /tmp && tar czf "$OUT/imitation.tgz" res \
+      $(cd /tmp && find runs -maxdepth 2 -name '*.json*' -o -maxdepth 2 -name 'events*')) ;;
 esac

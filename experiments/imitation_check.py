@@ -24,12 +24,11 @@ Pass criteria (issue 13): swil mean normalized >= 0.70 and both controls <= 0.40
 """
 import argparse
 import json
-import os
 import time
 from pathlib import Path
 
 import common
-from swil_jax import config
+from swil_jax import config, fileio
 import jax
 import numpy as np
 
@@ -84,25 +83,36 @@ VARIANTS = {
 }
 ARMS = {"swil": 1.0, "zero": 0.0, "flipped": -1.0}
 PASS_SWIL, PASS_CONTROL = 0.70, 0.40
+DEFAULT_STEPS = 150_000
 
 
 def variant_config(env: str, variant: str, arm: str, a: argparse.Namespace):
   over = VARIANTS[variant]
   base = {"env": {"name": env, "backend": a.backend}, "total_steps": a.steps,
           "eval_every": a.eval_every, "checkpoint_every": 0, "num_demos": 1, "seed": a.seed}
+  budget = {k: v for k, v in (("utd_ratio", a.utd), ("num_envs", a.num_envs)) if v is not None}
   merged = common.train.PRESETS["cpu"]
   if over is not None and over.get("_from") == "cpu":   # a reference: cpu preset + over
     merged = common.train._merge(merged, {k: v for k, v in over.items() if k != "_from"})
   elif over is not None:   # the authors' pipeline (+ one change) at the cpu sizes, UTD 0.25
     merged = common.train._merge(common.train._merge(common.train.PRESETS["authors"], over),
                                  common.train.PRESETS["cpu"])
-  cfg = common.train.config_from_dict(common.train._merge(merged, base))
+  cfg = common.train.config_from_dict(common.train._merge(merged, {**base, **budget}))
   # the whole SWIL reward (offset included) is multiplied by the arm's factor
   return config.with_reward_factor(cfg, ARMS[arm])
 
 
-def cell_name(env: str, variant: str, arm: str) -> str:
-  return f"{env}_{variant}_{arm}"
+def budget_tag(a: argparse.Namespace) -> str:
+  """'' for the CPU benchmark's budget (cpu preset, 150k steps); else e.g. '_utd1-300k'."""
+  if a.utd is None and a.num_envs is None and a.steps == DEFAULT_STEPS:
+    return ""
+  utd = a.utd if a.utd is not None else common.train.PRESETS["cpu"]["utd_ratio"]
+  envs = "" if a.num_envs is None else f"-e{a.num_envs}"
+  return f"_utd{utd:g}-{a.steps // 1000}k{envs}"
+
+
+def cell_name(env: str, variant: str, arm: str, tag: str = "") -> str:
+  return f"{env}_{variant}_{arm}{tag}"
 
 
 # The variant whose three-arm run is THE imitation check (unsuffixed JSON/PNG): the one
@@ -110,8 +120,9 @@ def cell_name(env: str, variant: str, arm: str) -> str:
 CHECK_VARIANT = "authors-unit-weight"
 
 
-def summary_path(results_root: Path, env: str, platform: str, variant: str) -> Path:
-  suffix = "" if variant == CHECK_VARIANT else f"_{variant}"
+def summary_path(results_root: Path, env: str, platform: str, variant: str,
+                 tag: str = "") -> Path:
+  suffix = "" if variant == CHECK_VARIANT and not tag else f"_{variant}{tag}"
   return results_root / f"imitation_check_{env}_{platform}{suffix}.json"
 
 
@@ -135,7 +146,8 @@ def arm_summary(rec: dict) -> dict:
 
 def write_summary(results_root: Path, cells: Path, env: str, variant: str,
                   a: argparse.Namespace) -> dict | None:
-  recs = {arm: cells / f"{cell_name(env, variant, arm)}.json" for arm in ARMS}
+  tag = budget_tag(a)
+  recs = {arm: cells / f"{cell_name(env, variant, arm, tag)}.json" for arm in ARMS}
   if not all(p.exists() for p in recs.values()):
     return None
   recs = {arm: json.loads(p.read_text()) for arm, p in recs.items()}
@@ -154,10 +166,8 @@ def write_summary(results_root: Path, cells: Path, env: str, variant: str,
       "passed": bool(s >= PASS_SWIL and z <= PASS_CONTROL and f <= PASS_CONTROL),
       "command": first["command"],
   }
-  path = summary_path(results_root, env, first["platform"], variant)
-  tmp = path.with_suffix(".json.tmp")
-  tmp.write_text(json.dumps(out, indent=2))
-  os.replace(tmp, path)
+  path = summary_path(results_root, env, first["platform"], variant, tag)
+  fileio.atomic_write(path, json.dumps(out, indent=2))
   plot_arms(out, path.with_suffix(".png"))
   print(f"[summary] {path}: swil {s:.2f}, zero {z:.2f}, flipped {f:.2f}, passed={out['passed']}")
   return out
@@ -191,7 +201,7 @@ def render_table(results_root: Path, cells: Path, env: str) -> str:
   lines = ["# SWIL imitation ablation (hopper, CPU benchmark)", "",
            "Made by `python experiments/imitation_check.py` (see its docstring for the "
            "benchmark). Each row changes one factor of the authors' pipeline "
-           "(`--preset authors`, at the CPU benchmark's UTD 0.25); final normalized return "
+           "(`--preset authors`) at the cpu preset's sizes and the row's UTD; final normalized return "
            "per seed (eval / demo return), the best eval seen, and the controls where run.", "",
            "`train r/step`: the ground-truth env reward per step of the (stochastic) "
            "training policy over the last 4k steps (the expert's demos: 2.90 per step); a "
@@ -202,25 +212,28 @@ def render_table(results_root: Path, cells: Path, env: str) -> str:
            "`dac` is the DAC baseline at the cpu preset.",
            "",
            "| variant | swil final (per seed) | mean | best eval mean | train r/step | zero | "
-           "flipped | steps | seeds | wall s | device |",
-           "|---|---|---|---|---|---|---|---|---|---|---|"]
-  for variant in VARIANTS:
-    p = cells / f"{cell_name(env, variant, 'swil')}.json"
-    if not p.exists():
-      continue
+           "flipped | steps | UTD | seeds | wall s | device |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+  rows = []
+  for p in sorted(cells.glob(f"{env}_*.json")):
     r = json.loads(p.read_text())
+    if r.get("arm") != "swil" or r.get("variant") not in VARIANTS:
+      continue
+    rows.append((list(VARIANTS).index(r["variant"]), r["config"]["utd_ratio"],
+                 r["env_steps"], p, r))
+  for _, utd, _, p, r in sorted(rows, key=lambda t: t[:3]):
     s = arm_summary(r)
     ctl = {}
     for arm in ("zero", "flipped"):
-      q = cells / f"{cell_name(env, variant, arm)}.json"
+      q = p.with_name(p.name.replace("_swil", f"_{arm}", 1))
       ctl[arm] = f"{json.loads(q.read_text())['normalized_mean']:.2f}" if q.exists() else "-"
     per = ", ".join(f"{v:.2f}" for v in s["normalized_per_seed"])
     metrics = cells / "runs" / r["name"] / "metrics.jsonl"
     last = json.loads(metrics.read_text().splitlines()[-1]) if metrics.exists() else {}
     train_r = f"{last['train_env_reward']:.2f}" if "train_env_reward" in last else "-"
-    lines.append(f"| {variant} | {per} | {s['normalized_mean']:.2f} | "
+    lines.append(f"| {r['variant']} | {per} | {s['normalized_mean']:.2f} | "
                  f"{np.mean(s['best_normalized_per_seed']):.2f} | {train_r} | {ctl['zero']} | "
-                 f"{ctl['flipped']} | {r['env_steps']} | {r['seeds']} | "
+                 f"{ctl['flipped']} | {r['env_steps']} | {utd:g} | {r['seeds']} | "
                  f"{r['wall_seconds']:.0f} | {r['device']} |")
   text = "\n".join(lines) + "\n"
   (results_root / "imitation_ablation.md").write_text(text)
@@ -236,7 +249,11 @@ def main() -> None:
   p.add_argument("--arms", default="swil,zero,flipped")
   p.add_argument("--seeds", type=int, default=2)
   p.add_argument("--seed", type=int, default=0)
-  p.add_argument("--steps", type=int, default=150_000)
+  p.add_argument("--steps", type=int, default=DEFAULT_STEPS)
+  p.add_argument("--utd", type=float, default=None,
+                 help="UTD ratio (default: the cpu preset's 0.25); tags the cells")
+  p.add_argument("--num-envs", type=int, default=None,
+                 help="parallel envs (default: the cpu preset's 16); tags the cells")
   p.add_argument("--eval-every", type=int, default=25_000)
   p.add_argument("--results", default="experiments/results")
   p.add_argument("--work", default="runs/imitation")
@@ -258,8 +275,9 @@ def main() -> None:
     for v in variants:
       for arm in arms:
         cfg = variant_config(a.env, v, arm, a)
-        common.run_cell(cell_name(a.env, v, arm), cfg, seeds=a.seeds, results=cells,
-                        work=Path(a.work), extra={"variant": v, "arm": arm})
+        common.run_cell(cell_name(a.env, v, arm, budget_tag(a)), cfg, seeds=a.seeds,
+                        results=cells, work=Path(a.work),
+                        extra={"variant": v, "arm": arm, "budget": budget_tag(a)})
         write_summary(root, cells, a.env, v, a)
         render_table(root, cells, a.env)
   for v in VARIANTS:
