@@ -63,12 +63,10 @@ import jax.numpy as jnp
 import optax
 
 from swil_jax import optim
-from swil_jax.config import BaselineConfig
+from swil_jax.config import DAC_REWARDS, BaselineConfig
 from swil_jax import discriminator, imitation_reward, spaces
 from swil_jax.imitation_reward import PolicyContext
 from swil_jax.types import Metrics, Transition
-
-DAC_REWARDS = ("logit", "softplus")
 
 
 def baseline_config(cfg: Any) -> BaselineConfig:

@@ -3,6 +3,12 @@
 Everything that fixes a shape or a loop length lives here and is closed over by
 `make_train`, so it is static under `jax.jit`. Derived values are properties.
 
+Every leaf field carries its documentation in `dataclasses.field(metadata=...)` (see
+`_opt`): "help" (its meaning), "choices" (the allowed values: the very tuples below, which
+`validate` checks) and "alias" (a short flag). The CLI's `--help` (swil_jax/train.py) and
+README's config table (`python -m swil_jax.config --readme README.md`) are both generated
+from it by `flag_docs`.
+
 This is the bottom layer (docs/architecture.md): it imports nothing of swil_jax, so
 every other module may raise `ConfigError` and read the allowed-value lists below.
 """
@@ -10,7 +16,7 @@ import dataclasses
 import math
 import types as _types
 import typing
-from typing import Any, Optional
+from typing import Any, NamedTuple, Optional
 
 ENV_NAMES = ("ant", "halfcheetah", "hopper", "humanoid", "walker2d",
              "inverted_pendulum", "inverted_double_pendulum", "reacher",
@@ -18,10 +24,13 @@ ENV_NAMES = ("ant", "halfcheetah", "hopper", "humanoid", "walker2d",
 BACKENDS = ("mjx", "positional", "generalized", "spring")
 SPACES = ("s", "sa", "ss", "sas", "sas_absorbing")
 DISC_LOSSES = ("max_sw", "bce")
+EXPERT_LABELS = (0, 1)
 REWARD_RULES = ("nearest", "right")       # swil_jax/reward.py: RULES
 ATOM_WEIGHTS = ("unit", "1/n")
 REWARD_FORMS = ("replacement", "transport", "potential")  # swil_jax/reward.py: FORMS
 ACTIVATIONS = ("tanh", "relu", "elu", "silu")  # swil_jax/discriminator.py: _ACTIVATIONS
+DAC_REWARDS = ("logit", "softplus")       # swil_jax/baselines.py
+BC_LOSSES = ("mse", "nll")                # swil_jax/bc.py
 
 # The algorithms (`--algo`), each with the config fields whose max is its imitation update
 # batch: the replay (and expert) samples of one discriminator / projection-net update, the
@@ -47,13 +56,31 @@ class ConfigError(ValueError):
   """A bad configuration or command line, raised before anything is compiled."""
 
 
+def _opt(default: Any, help: str, *, choices: Optional[tuple] = None,
+         alias: Optional[str] = None) -> Any:
+  """A leaf config field with its documentation (module docstring): `help` is its meaning,
+  `choices` the allowed values (one of the tuples above, checked by `validate`), `alias` a
+  short flag (`--env` for env.name), also the field's name in `validate`'s messages."""
+  metadata: dict[str, Any] = {"help": help}
+  if choices is not None:
+    metadata["choices"] = choices
+  if alias is not None:
+    metadata["alias"] = alias
+  return dataclasses.field(default=default, metadata=metadata)
+
+
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
   """Which Brax env to build and how it is wrapped."""
-  name: str = "hopper"
-  backend: str = "mjx"
-  episode_length: int = 1000
-  action_repeat: int = 1
+  name: str = _opt("hopper", "Brax env (inverted_pendulum, inverted_double_pendulum, "
+                   "reacher: small envs for tests; point_goal: a probe env for learning "
+                   "checks, swil_jax/probe.py)", choices=ENV_NAMES, alias="env")
+  backend: str = _opt("mjx", "physics backend: mjx (MuJoCo XLA), or Brax's positional "
+                      "(~3x faster on CPU), generalized, spring", choices=BACKENDS,
+                      alias="backend")
+  episode_length: int = _opt(1000, "time limit in base-env steps; auto-reset after it (a "
+                             "truncation: bootstrapped)")
+  action_repeat: int = _opt(1, "base-env steps per action")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,140 +90,135 @@ class SACConfig:
   Defaults follow the SWIL authors' SAC (REFERENCES.md): policy lr 3e-4, q lr
   1e-3, gamma 0.99, tau 0.005, batch 256.
   """
-  policy_lr: float = 3e-4
-  q_lr: float = 1e-3
-  # Adam learning rate of log alpha; None ties it to q_lr (the authors' SAC).
-  alpha_lr: Optional[float] = 3e-4
-  discount: float = 0.99
-  tau: float = 0.005
-  batch_size: int = 256
-  policy_hidden: tuple[int, ...] = (256, 256)
-  q_hidden: tuple[int, ...] = (256, 256)
-  init_alpha: float = 1.0
-  # Target entropy = -target_entropy_scale * action_size.
-  target_entropy_scale: float = 1.0
-  # Multiplies the (ground-truth or imitation) reward before the TD target.
-  reward_scale: float = 1.0
-  normalize_observations: bool = False
-  q_layer_norm: bool = False
-  # Actor and temperature step on every policy_delay-th SAC update only (the critic
-  # and the target nets on every one); the authors' SAC uses 2 (CleanRL lineage, which
-  # then takes 2 actor steps at once; here it is one step, TD3-style).
-  policy_delay: int = 1
+  policy_lr: float = _opt(3e-4, "actor learning rate (Adam)")
+  q_lr: float = _opt(1e-3, "critic learning rate (Adam)")
+  alpha_lr: Optional[float] = _opt(3e-4, "Adam learning rate of log alpha (the entropy "
+                                   "temperature); none ties it to sac.q_lr (the authors' SAC)")
+  discount: float = _opt(0.99, "gamma of the TD target")
+  tau: float = _opt(0.005, "Polyak rate of the target critics")
+  batch_size: int = _opt(256, "replay transitions per SAC update")
+  policy_hidden: tuple[int, ...] = _opt((256, 256), "actor MLP widths")
+  q_hidden: tuple[int, ...] = _opt((256, 256), "twin-Q MLP widths")
+  init_alpha: float = _opt(1.0, "initial entropy temperature alpha")
+  target_entropy_scale: float = _opt(1.0, "target entropy = -target_entropy_scale * "
+                                     "action size")
+  reward_scale: float = _opt(1.0, "multiplies the (ground-truth or imitation) reward before "
+                             "the TD target")
+  normalize_observations: bool = _opt(False, "running mean/std observation normalisation")
+  q_layer_norm: bool = _opt(False, "LayerNorm in the critics")
+  # The authors' CleanRL-lineage SAC then takes 2 actor steps at once; here it is one.
+  policy_delay: int = _opt(1, "actor and temperature step on every k-th SAC update only "
+                           "(the critic and the target nets on every one; TD3-style); the "
+                           "authors' SAC uses 2")
 
 
 @dataclasses.dataclass(frozen=True)
 class DiscConfig:
   """Projection network g = psi o phi (feature MLP phi, linear head psi, K outputs)."""
-  hidden: tuple[int, ...] = (128, 128)
-  activation: str = "tanh"
-  num_slices: int = 10          # K, the generalized slices
-  learning_rate: float = 3e-4
-  # "max_sw" (maximise the sliced distance, a non-default branch of the authors' code)
-  # or "bce" (the paper's text and the authors' default "surr_loss": every slice output
-  # is a logit of an expert-vs-policy classifier).
-  loss: str = "max_sw"
-  # bce: the label of expert samples (policy samples get 1 - expert_label). The
-  # authors' code labels expert 0, policy 1, which (with `bounded`) puts the policy
+  hidden: tuple[int, ...] = _opt((128, 128), "widths of the feature MLP phi of the "
+                                 "projection net / discriminator")
+  activation: str = _opt("tanh", "activation of phi", choices=ACTIVATIONS)
+  num_slices: int = _opt(10, "K, outputs of the linear head psi (the generalized slices)")
+  learning_rate: float = _opt(3e-4, "Adam learning rate of the projection net")
+  loss: str = _opt("max_sw", "max_sw: maximise the sliced distance (a non-default branch of "
+                   "the authors' code); bce: every slice output is the logit of an "
+                   "expert-vs-policy classifier (the paper's text, the authors' default "
+                   "\"surr_loss\")", choices=DISC_LOSSES)
+  # The authors' code labels expert 0, policy 1, which (with `bounded`) puts the policy
   # atoms above the expert's; with reward.rule "right" that orientation decides the
   # sign of the reward's bias (swil_jax/reward.py: nearest_atom).
-  expert_label: int = 1
-  # A tanh after the linear head psi: projections bounded in [-1, 1] (authors' code).
-  bounded: bool = False
-  update_every: int = 100       # env steps between projection-net updates
-  batch_size: int = 256         # replay and expert samples per update
-  spectral_norm: bool = False
-  gradient_penalty: float = 0.0  # coefficient on (|grad| - 1)^2 at interpolates
+  expert_label: int = _opt(1, "bce: the label of expert samples (policy samples get 1 - it); "
+                           "the authors' code uses 0", choices=EXPERT_LABELS)
+  bounded: bool = _opt(False, "a tanh after the head psi: projections in [-1, 1] (the "
+                       "authors' code)")
+  update_every: int = _opt(100, "env steps between projection-net updates (and atom "
+                           "refreshes)")
+  batch_size: int = _opt(256, "replay and expert samples per projection-net update")
+  spectral_norm: bool = _opt(False, "spectral normalisation of every layer")
+  gradient_penalty: float = _opt(0.0, "coefficient of (|grad g| - 1)^2 at interpolates "
+                                 "(0: none)")
 
 
 @dataclasses.dataclass(frozen=True)
 class RewardConfig:
   """The sliced-Wasserstein atom-replacement reward."""
-  # Measurable space X: s, sa, ss, sas, sas_absorbing. "sas_absorbing" only appends the
-  # termination flag as a feature; the TD target still stops at termination (reward 0
-  # after a fall). `absorbing` below is DAC's treatment of terminations.
-  space: str = "sa"
-  num_atoms: int = 256          # n, sorted atoms per slice (policy and expert)
-  num_cached: int = 1           # Q, projection snapshots averaged in the reward
-  replace_atoms: bool = False   # paper 3.4 "replacing atoms"
-  scale: float = 1.0
-  # Which policy atom a sample replaces: "nearest" (paper) or "right", the first atom
-  # >= the sample (the authors' default "diff"; reward.py: nearest_atom).
-  rule: str = "nearest"
-  # "replacement": minus the change of W2^2 when the sample replaces its atom (eq. 5);
-  # "transport": minus the sample's squared distance to the matched expert quantile
-  # (smooth in x; the authors' non-default branch); "potential": minus the Kantorovich
-  # potential of W2^2 (its first variation in the policy measure), shifted to 0 at the
-  # worst policy atom, so >= 0 on the policy's support. reward.py: FORMS.
-  form: str = "replacement"
-  # Weight of one atom in the reward: "unit" (per-slice term (x-e)^2 - (a-e)^2) or
-  # "1/n" (divided by n: the exact change of SW2^2; the authors' default).
-  atom_weight: str = "unit"
-  # True: SAC batches are relabelled with the current atoms at sample time. False: the
-  # reward is computed once, when a transition is collected (with the atoms of that
-  # moment), and stored in the replay buffer (the authors' code).
-  relabel: bool = True
-  # DAC's absorbing states (swil_jax/spaces.py): a terminal transition leads to an
-  # absorbing self-loop with its own SWIL reward r_abs, whose discounted tail
-  # gamma / (1 - gamma) * r_abs is added to the terminal step's reward; policy and
-  # expert measures hold one absorbing sample per termination. False: the TD target
-  # stops at termination (reward 0 afterwards).
-  absorbing: bool = False
-  # Added to every SWIL reward (after `scale`), per env step: offset > 0 is a survival
-  # bonus. The SWIL reward averages ~0 while SAC's entropy term alpha * H turns negative
-  # at the default target entropy (-|A|), so with fall terminations ending an episode
-  # early can pay. A lever to test, not a fix: on hopper (CPU, 150k steps, 1 seed each,
+  space: str = _opt("sa", "measurable space X: s (state), sa (state, action), ss (state, "
+                    "next state), sas, sas_absorbing (sas plus the termination flag as a "
+                    "feature; the TD target still stops at termination: see "
+                    "reward.absorbing)", choices=SPACES)
+  num_atoms: int = _opt(256, "n, sorted atoms per slice (policy and expert)")
+  num_cached: int = _opt(1, "Q, projection snapshots averaged in the reward (paper 3.4)")
+  replace_atoms: bool = _opt(False, "replace nearest atoms with fresh samples when that "
+                             "lowers W2 (paper 3.4, replacing atoms)")
+  scale: float = _opt(1.0, "multiplies the SWIL reward")
+  rule: str = _opt("nearest", "which policy atom a sample replaces: nearest (the paper), or "
+                   "right: the first atom >= the sample (the authors' default \"diff\"; "
+                   "reward.py: nearest_atom)", choices=REWARD_RULES)
+  form: str = _opt("replacement", "replacement: minus the change of W2^2 when the sample "
+                   "replaces its atom (eq. 5); transport: minus the sample's squared distance "
+                   "to the matched expert quantile (smooth in x; the authors' non-default "
+                   "branch); potential: minus the Kantorovich potential of W2^2 (its first "
+                   "variation in the policy measure), shifted to 0 at the worst policy atom, "
+                   "so >= 0 on the policy's support (reward.py: FORMS)", choices=REWARD_FORMS)
+  atom_weight: str = _opt("unit", "weight of one atom in the reward: unit (per-slice term "
+                          "(x-e)^2 - (a-e)^2) or 1/n (divided by n: the exact change of "
+                          "SW2^2; the authors' default)", choices=ATOM_WEIGHTS)
+  relabel: bool = _opt(True, "true: SAC batches are relabelled with the current atoms at "
+                       "sample time; false: the reward is computed once, when a transition "
+                       "is collected (with that moment's atoms), and stored in the replay "
+                       "buffer (the authors' code)")
+  absorbing: bool = _opt(False, "DAC's absorbing states (swil_jax/spaces.py): a terminal "
+                         "transition leads to an absorbing self-loop with its own SWIL reward "
+                         "r_abs, whose discounted tail gamma / (1 - gamma) * r_abs is added "
+                         "to the terminal step's reward; policy and expert measures hold one "
+                         "absorbing sample per termination; false: the TD target stops at "
+                         "termination (reward 0 afterwards)")
+  # The SWIL reward averages ~0 while SAC's entropy term alpha * H turns negative at the
+  # default target entropy (-|A|), so with fall terminations ending an episode early can
+  # pay. A lever to test, not a fix: on hopper (CPU, 150k steps, 1 seed each,
   # experiments/results/diag/README.md) all of 0, 0.05, 0.2 dipped to ~230 mid-run and
   # ended at 257, 2111, 1074: too noisy to pick a default.
-  offset: float = 0.0
-  # Measure each slice in units of its (pooled policy + expert) atom std, so the reward
-  # does not grow with the projection net's weights (the max-SW loss is unbounded).
-  standardize: bool = True
+  offset: float = _opt(0.0, "added to every SWIL reward (after reward.scale), per env step: "
+                       "> 0 is a survival bonus")
+  standardize: bool = _opt(True, "measure each slice in units of its (pooled policy + "
+                           "expert) atom std, so the reward does not grow with the projection "
+                           "net's weights (the max-SW loss is unbounded)")
 
 
 @dataclasses.dataclass(frozen=True)
 class BaselineConfig:
-  """Baseline settings that TrainConfig does not carry; defaults follow the papers.
+  """The baselines' settings (GAIL, GAIL-SN, DAC, AIRL, PWIL); defaults follow the papers.
 
   Read from `cfg.baselines` when the TrainConfig has such a field, else these defaults.
-
-  Attributes:
-    dac_gradient_penalty: DAC's coefficient on (|grad_x logit| - 1)^2 (target norm 1).
-    dac_entropy_coef: DAC's bonus on the mean Bernoulli entropy of D (loss -= coef * H).
-    dac_reward: "logit" (log D - log(1-D), the DAC code's default) or "softplus"
-      (-log(1-D), GAIL's).
-    gail_entropy_coef: entropy bonus of GAIL, GAIL-SN and AIRL (0: none).
-    reward_clip: if > 0, every adversarial reward is clipped to [-clip, clip] (for DAC,
-      r(x) and r(x_abs) before the absorbing tail is added).
-    pwil_alpha: PWIL's reward scale alpha.
-    pwil_beta: PWIL's beta in exp(-beta * T / sqrt(d) * cost).
   """
-  dac_gradient_penalty: float = 10.0
-  dac_entropy_coef: float = 1e-3
-  dac_reward: str = "logit"
-  gail_entropy_coef: float = 0.0
-  reward_clip: float = 0.0
-  pwil_alpha: float = 5.0
-  pwil_beta: float = 5.0
+  dac_gradient_penalty: float = _opt(10.0, "DAC's coefficient on (|grad_x logit| - 1)^2 "
+                                     "(target norm 1)")
+  dac_entropy_coef: float = _opt(1e-3, "DAC's bonus on the mean Bernoulli entropy of D "
+                                 "(loss -= coef * H)")
+  dac_reward: str = _opt("logit", "DAC's reward: logit (log D - log(1-D), the DAC code's "
+                         "default) or softplus (-log(1-D), GAIL's)", choices=DAC_REWARDS)
+  gail_entropy_coef: float = _opt(0.0, "entropy bonus of GAIL, GAIL-SN and AIRL (0: none)")
+  reward_clip: float = _opt(0.0, "if > 0, every adversarial reward is clipped to [-clip, "
+                            "clip] (for DAC, r(x) and r(x_abs) before the absorbing tail is "
+                            "added); 0: off")
+  pwil_alpha: float = _opt(5.0, "PWIL's reward scale alpha")
+  pwil_beta: float = _opt(5.0, "PWIL's beta in exp(-beta * T / sqrt(d) * cost)")
+
 
 @dataclasses.dataclass(frozen=True)
 class BCConfig:
-  """Behaviour cloning settings (read from `cfg.bc` when the TrainConfig has it).
+  """Behaviour cloning settings (read from `cfg.bc` when the TrainConfig has it)."""
+  num_steps: int = _opt(10_000, "gradient steps of a --algo bc run")
+  steps_per_chunk: int = _opt(1_000, "gradient steps per trainer chunk (one metrics line "
+                              "each)")
+  batch_size: int = _opt(256, "demo transitions per step (sampled with replacement)")
+  learning_rate: float = _opt(1e-3, "Adam learning rate")
+  loss: str = _opt("mse", "mse: squared error of the deterministic action tanh(mean(s)); "
+                   "nll: negative log-likelihood of the tanh-Gaussian (swil_jax/bc.py)",
+                   choices=BC_LOSSES)
+  fit_normalizer: bool = _opt(True, "feed the demo observations to an enabled SAC "
+                              "observation normaliser first")
 
-  Attributes:
-    num_steps: gradient steps of a `--algo bc` run.
-    steps_per_chunk: gradient steps per trainer chunk (one metrics line each).
-    batch_size: demo transitions per step (sampled with replacement).
-    learning_rate: Adam learning rate.
-    loss: "mse" or "nll" (module docstring).
-    fit_normalizer: feed the demo observations to an enabled SAC normalizer first.
-  """
-  num_steps: int = 10_000
-  steps_per_chunk: int = 1_000
-  batch_size: int = 256
-  learning_rate: float = 1e-3
-  loss: str = "mse"
-  fit_normalizer: bool = True
 
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
@@ -205,23 +227,22 @@ class PPOConfig:
   The env count is `cfg.num_envs` and the budget `cfg.total_steps`; defaults here are
   SB3/Brax-style continuous-control settings for a 1M-step budget (use ~64 envs).
   """
-  unroll_length: int = 32
-  num_minibatches: int = 8
-  num_epochs: int = 10
-  discount: float = 0.99
-  gae_lambda: float = 0.95
-  clip_eps: float = 0.2
-  entropy_coef: float = 1e-3
-  value_coef: float = 0.5
-  learning_rate: float = 3e-4
-  max_grad_norm: float = 0.5
-  value_hidden: tuple[int, ...] = (256, 256)
-  reward_scale: float = 1.0
-  normalize_advantages: bool = True
-  # Running mean/std normalization of observations (the SAC state's Normalizer, also
-  # applied by the saved policy, which keys off its count); overrides
-  # cfg.sac.normalize_observations for PPO.
-  normalize_observations: bool = True
+  unroll_length: int = _opt(32, "steps per env per PPO rollout")
+  num_minibatches: int = _opt(8, "minibatches per epoch")
+  num_epochs: int = _opt(10, "epochs over each rollout")
+  discount: float = _opt(0.99, "gamma")
+  gae_lambda: float = _opt(0.95, "GAE lambda")
+  clip_eps: float = _opt(0.2, "clip range of the probability ratio")
+  entropy_coef: float = _opt(1e-3, "entropy bonus coefficient")
+  value_coef: float = _opt(0.5, "value loss weight")
+  learning_rate: float = _opt(3e-4, "Adam learning rate")
+  max_grad_norm: float = _opt(0.5, "clip of the global gradient norm")
+  value_hidden: tuple[int, ...] = _opt((256, 256), "value MLP widths")
+  reward_scale: float = _opt(1.0, "multiplies the (imitation) reward")
+  normalize_advantages: bool = _opt(True, "per-minibatch advantage normalisation")
+  normalize_observations: bool = _opt(True, "running mean/std observation normalisation "
+                                      "(the SAC state's normaliser, also applied by the saved "
+                                      "policy); overrides sac.normalize_observations for PPO")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -234,26 +255,32 @@ class TrainConfig:
   baselines: BaselineConfig = dataclasses.field(default_factory=BaselineConfig)
   bc: BCConfig = dataclasses.field(default_factory=BCConfig)
   ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
-  algo: str = "swil"
-  demos: Optional[str] = None   # demo directory; None -> data/<env>
-  num_demos: int = 1
-  subsample: int = 1
-  num_envs: int = 1
-  total_steps: int = 1_000_000
-  utd_ratio: float = 1.0        # gradient updates per env step
-  learning_starts: int = 5000
-  buffer_size: int = 1_000_000
-  eval_every: int = 50_000
-  eval_episodes: int = 10
-  log_every: int = 10_000
-  checkpoint_every: int = 100_000
-  keep_checkpoints: int = 3
-  seed: int = 0
-  # Device layout (swil_jax/sharding.py): split the seed axis over all devices when
-  # seeds % devices == 0, or (shard_envs) split one seed's envs, replay and SAC
-  # batch over the devices with pmean-averaged gradients.
-  shard_seeds: bool = True
-  shard_envs: bool = False
+  algo: str = _opt("swil", "the algorithm: swil (this paper), sac (SAC on the env's own "
+                   "reward: no imitation), gail, gail-sn (GAIL, spectrally normalised "
+                   "discriminator), dac, airl, pwil (all on SAC), gail-ppo (GAIL on PPO), bc "
+                   "(behaviour cloning)", choices=ALGORITHMS)
+  demos: Optional[str] = _opt(None, "demo directory; none: data/<env>")
+  num_demos: int = _opt(1, "demo trajectories used: the first n of the demo file")
+  subsample: int = _opt(1, "keep every k-th demo transition (random offset per trajectory)")
+  num_envs: int = _opt(1, "parallel envs")
+  total_steps: int = _opt(1_000_000, "env steps (all envs together), prefill included")
+  utd_ratio: float = _opt(1.0, "SAC gradient updates per env step")
+  learning_starts: int = _opt(5000, "env steps of uniform random actions before learning "
+                              "(the prefill)")
+  buffer_size: int = _opt(1_000_000, "replay capacity (FIFO)")
+  eval_every: int = _opt(50_000, "env steps between evaluations (deterministic policy, "
+                         "ground-truth reward)")
+  eval_episodes: int = _opt(10, "episodes per evaluation and seed")
+  log_every: int = _opt(10_000, "env steps per compiled chunk / metrics line")
+  checkpoint_every: int = _opt(100_000, "env steps between checkpoints (0: none, not even the "
+                               "final one; no --resume)")
+  keep_checkpoints: int = _opt(3, "checkpoints kept (the newest)")
+  seed: int = _opt(0, "seed of the first vmapped seed (seed i of --seeds N is seed + i)")
+  # Device layout: swil_jax/sharding.py.
+  shard_seeds: bool = _opt(True, "split the seed axis over all devices when seeds % devices "
+                           "== 0 (else one device)")
+  shard_envs: bool = _opt(False, "split one seed's envs, replay and SAC batch over the "
+                          "devices, with pmean-averaged gradients")
 
 
 # ----------------------------------------------------------------------------- presets
@@ -411,28 +438,14 @@ def validate(cfg: TrainConfig, *, seeds: int = 1) -> None:
     if not ok:
       raise ConfigError(msg)
 
-  need(cfg.env.name in ENV_NAMES, f"unknown env {cfg.env.name!r}; valid: {', '.join(ENV_NAMES)}")
-  need(cfg.env.backend in BACKENDS,
-       f"unknown backend {cfg.env.backend!r}; valid: {', '.join(BACKENDS)}")
-  need(cfg.algo in ALGORITHMS, f"unknown algo {cfg.algo!r}; valid: {', '.join(ALGORITHMS)}")
-  need(cfg.reward.space in SPACES,
-       f"unknown reward.space {cfg.reward.space!r}; valid: {', '.join(SPACES)}")
-  need(cfg.disc.loss in DISC_LOSSES,
-       f"unknown disc.loss {cfg.disc.loss!r}; valid: {', '.join(DISC_LOSSES)}")
-  need(cfg.reward.rule in REWARD_RULES,
-       f"unknown reward.rule {cfg.reward.rule!r}; valid: {', '.join(REWARD_RULES)}")
-  need(cfg.reward.form in REWARD_FORMS,
-       f"unknown reward.form {cfg.reward.form!r}; valid: {', '.join(REWARD_FORMS)}")
-  need(cfg.reward.atom_weight in ATOM_WEIGHTS,
-       f"unknown reward.atom_weight {cfg.reward.atom_weight!r}; valid: "
-       f"{', '.join(ATOM_WEIGHTS)}")
-  need(cfg.disc.expert_label in (0, 1),
-       f"disc.expert_label must be 0 or 1, got {cfg.disc.expert_label!r}")
+  for leaf in leaf_fields(cfg):   # every field with "choices" in its metadata
+    choices = leaf.field.metadata.get("choices")
+    if choices is not None and leaf.value not in choices:
+      raise ConfigError(choice_error(leaf.field.metadata.get("alias", leaf.name), leaf.value,
+                                     choices))
   need(not cfg.reward.absorbing or cfg.sac.discount < 1.0,
        f"reward.absorbing needs sac.discount < 1 (the absorbing tail is r_abs / (1 - gamma)), "
        f"got {cfg.sac.discount}")
-  need(cfg.disc.activation in ACTIVATIONS,
-       f"unknown disc.activation {cfg.disc.activation!r}; valid: {', '.join(ACTIVATIONS)}")
   need(isinstance(seeds, int) and seeds >= 1, f"seeds must be a positive integer, got {seeds!r}")
   positive = {
       "num_envs": cfg.num_envs, "total_steps": cfg.total_steps, "buffer_size": cfg.buffer_size,
@@ -483,3 +496,153 @@ def validate(cfg: TrainConfig, *, seeds: int = 1) -> None:
   need(math.isfinite(cfg.reward.scale), f"reward.scale must be finite, got {cfg.reward.scale!r}")
   need(math.isfinite(cfg.sac.target_entropy_scale),
        f"sac.target_entropy_scale must be finite, got {cfg.sac.target_entropy_scale!r}")
+
+
+# ----------------------------------------------------------------------------- documentation
+
+class Leaf(NamedTuple):
+  """One leaf field of a config: its dotted name (the flag without "--"), the dataclass
+  field (its metadata: help, choices, alias), its value and its type hint."""
+  name: str
+  field: dataclasses.Field
+  value: Any
+  hint: Any
+
+
+def leaf_fields(cfg: Any, prefix: str = "") -> list[Leaf]:
+  """The leaf fields of a config instance, nested ones first-in-place (definition order)."""
+  hints = typing.get_type_hints(type(cfg))
+  out = []
+  for f in dataclasses.fields(cfg):
+    value = getattr(cfg, f.name)
+    if dataclasses.is_dataclass(value):
+      out.extend(leaf_fields(value, prefix + f.name + "."))
+    else:
+      out.append(Leaf(prefix + f.name, f, value, hints[f.name]))
+  return out
+
+
+def choice_error(label: str, value: Any, choices: tuple) -> str:
+  """`validate`'s message for a value outside a field's choices (one line)."""
+  if all(isinstance(c, str) for c in choices):
+    return f"unknown {label} {value!r}; valid: {', '.join(choices)}"
+  return f"{label} must be {' or '.join(map(str, choices))}, got {value!r}"
+
+
+def _optional_of(hint: Any) -> Any:
+  """X for Optional[X], else None."""
+  if typing.get_origin(hint) in (typing.Union, getattr(_types, "UnionType", None)):
+    return next(a for a in typing.get_args(hint) if a is not type(None))
+  return None
+
+
+def cli_text(value: Any) -> str:
+  """A value as it is written on the command line (what `_coerce` reads back)."""
+  if value is None:
+    return "none"
+  if isinstance(value, bool):
+    return "true" if value else "false"
+  if isinstance(value, tuple):
+    return ",".join(map(str, value))
+  return str(value)
+
+
+class FlagDoc(NamedTuple):
+  """The documentation of one config flag, as `--help` and README's table show it."""
+  name: str                  # dotted field name; the flag is "--" + name
+  alias: Optional[str]       # a short flag for the same field ("env": --env), or None
+  kind: str                  # "int", "float", "str", "bool", "ints" (a tuple), "float|none"...
+  default: str               # the default as written on the command line (cli_text)
+  help: str                  # the field's meaning
+  choices: Optional[tuple]   # the allowed values (the tuple `validate` checks), or None
+
+  @property
+  def values(self) -> str:
+    """The allowed values in words."""
+    if self.choices is not None:
+      return ", ".join(map(str, self.choices))
+    base, _, optional = self.kind.partition("|")
+    words = {"int": "int", "float": "float", "str": "string", "bool": "true, false",
+             "ints": "ints, comma-separated"}[base]
+    return words + (" or none" if optional else "")
+
+
+def _kind(hint: Any) -> str:
+  inner = _optional_of(hint)
+  if inner is not None:
+    return _kind(inner) + "|none"
+  if typing.get_origin(hint) is tuple:
+    return typing.get_args(hint)[0].__name__ + "s"
+  return hint.__name__
+
+
+def flag_docs() -> list[FlagDoc]:
+  """Every config field's documentation, in TrainConfig's order: the one source of `--help`
+  (swil_jax/train.py) and of README's config table (`markdown_table`)."""
+  return [FlagDoc(leaf.name, leaf.field.metadata.get("alias"), _kind(leaf.hint),
+                  cli_text(leaf.value), leaf.field.metadata["help"],
+                  leaf.field.metadata.get("choices"))
+          for leaf in leaf_fields(TrainConfig())]
+
+
+README_START = "<!-- config-table:start -->"
+README_END = "<!-- config-table:end -->"
+README_COMMAND = "python -m swil_jax.config --readme README.md"
+
+
+def markdown_table() -> str:
+  """README's config table, between README_START and README_END (exclusive)."""
+  def cell(text: str) -> str:
+    return text.replace("|", "\\|")
+
+  def code_list(text: str) -> str:
+    return ", ".join(f"`{v}`" for v in text.split(", "))
+
+  lines = [f"<!-- generated from swil_jax/config.py by `{README_COMMAND}`; "
+           "do not edit by hand -->",
+           "| flag | values | default | meaning |", "|---|---|---|---|"]
+  for d in flag_docs():
+    flag = f"`--{d.name}`" + (f" (`--{d.alias}`)" if d.alias else "")
+    values = code_list(d.values) if d.choices is not None or d.kind == "bool" else d.values
+    lines.append(f"| {flag} | {cell(values)} | `{cell(d.default)}` | {cell(d.help)} |")
+  return "\n".join(lines) + "\n"
+
+
+def readme_with_table(text: str) -> str:
+  """`text` (README.md) with the part between its config-table markers regenerated."""
+  start, end = text.find(README_START), text.find(README_END)
+  if start < 0 or end < start:
+    raise ConfigError(f"README has no {README_START} ... {README_END} markers")
+  head = text[:start + len(README_START)]
+  return head + "\n" + markdown_table() + text[end:]
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+  import argparse
+  p = argparse.ArgumentParser(prog="python -m swil_jax.config",
+                              description="The config documentation, generated from the "
+                                          "field metadata in swil_jax/config.py.")
+  g = p.add_mutually_exclusive_group(required=True)
+  g.add_argument("--markdown", action="store_true", help="print README's config table")
+  g.add_argument("--readme", metavar="PATH",
+                 help="rewrite the config table of PATH (README.md) between its markers")
+  ns = p.parse_args(argv)
+  if ns.markdown:
+    print(markdown_table(), end="")
+    return 0
+  with open(ns.readme) as f:
+    text = f.read()
+  try:
+    new = readme_with_table(text)
+  except ConfigError as e:
+    p.exit(2, f"error: {ns.readme}: {e}\n")
+  if new != text:
+    with open(ns.readme, "w") as f:
+      f.write(new)
+  print(f"{ns.readme}: config table {'updated' if new != text else 'already current'}")
+  return 0
+
+
+if __name__ == "__main__":
+  import sys
+  sys.exit(main())

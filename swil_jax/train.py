@@ -13,7 +13,6 @@ import json
 import os
 import sys
 import time
-import typing
 from pathlib import Path
 from typing import Any, Callable, NamedTuple, Optional, Sequence
 
@@ -349,20 +348,49 @@ def _stop_at_boundary(stop: preempt.StopOnSignal, run: Any, state: TrainState, d
 
 # ----------------------------------------------------------------------------- CLI
 
-def _add_flags(parser: argparse.ArgumentParser, cls: type, prefix: str = "") -> None:
-  hints = typing.get_type_hints(cls)
-  default = cls()
-  for f in dataclasses.fields(cls):
-    val = getattr(default, f.name)
-    if dataclasses.is_dataclass(val):
-      _add_flags(parser, type(val), prefix + f.name + ".")
-      continue
-    name = prefix + f.name
-    hint = hints[f.name]
-    shown = ",".join(map(str, val)) if isinstance(val, tuple) else val
-    parser.add_argument("--" + name, dest=name, default=argparse.SUPPRESS,
-                        metavar=getattr(hint, "__name__", "VALUE").upper(),
-                        help=f"(default {shown!s})")
+class _HelpFormatter(argparse.HelpFormatter):
+  """Wraps help text between words only: "gail-ppo", "1/n" and "--env.name" stay whole."""
+
+  def _split_lines(self, text: str, width: int) -> list[str]:
+    import textwrap
+    return textwrap.wrap(" ".join(text.split()), width, break_on_hyphens=False,
+                         break_long_words=False)
+
+
+class _Parser(argparse.ArgumentParser):
+  """An argparse error is one line, like every other CLI error ("error: ...", exit 2),
+  instead of a usage that names every flag."""
+
+  def error(self, message: str):
+    self.exit(2, f"error: {message} (see {self.prog} --help)\n")
+
+
+def _metavar(doc: config_lib.FlagDoc) -> str:
+  """The allowed values of a config flag, as `--help` shows them after its name."""
+  if doc.choices is not None:
+    return "{" + ",".join(map(str, doc.choices)) + "}"
+  base, _, optional = doc.kind.partition("|")
+  shown = {"bool": "{true,false}", "ints": "INT,INT,..."}.get(base, base.upper())
+  return shown + ("|none" if optional else "")
+
+
+def _add_flags(parser: argparse.ArgumentParser) -> None:
+  """One flag per config field (`--section.field`), documented by config.flag_docs (the
+  fields' metadata); a flag is in the namespace only when given (presets stay underneath)."""
+  groups: dict[str, Any] = {}
+  default = TrainConfig()
+  sections = {f.name: type(getattr(default, f.name)) for f in dataclasses.fields(default)}
+  for doc in config_lib.flag_docs():
+    section = doc.name.split(".")[0] if "." in doc.name else ""
+    if section not in groups:
+      cls = sections.get(section, TrainConfig)
+      title = f"{section}.* ({cls.__name__})" if section else "run (TrainConfig)"
+      groups[section] = parser.add_argument_group(
+          title, (cls.__doc__ or "").strip().split("\n")[0])
+    # argparse %-formats help strings ("seeds % devices").
+    text = f"{doc.help} (default {doc.default})".replace("%", "%%")
+    groups[section].add_argument("--" + doc.name, dest=doc.name, default=argparse.SUPPRESS,
+                                 metavar=_metavar(doc), help=text)
 
 
 def _unflatten(flat: dict[str, Any]) -> dict[str, Any]:
@@ -377,26 +405,34 @@ def _unflatten(flat: dict[str, Any]) -> dict[str, Any]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-  p = argparse.ArgumentParser(
-      prog="python -m swil_jax.train",
-      description="Train SWIL (or a baseline) on a Brax env; every config field is a flag.")
-  p.add_argument("--env", dest="env.name", default=argparse.SUPPRESS,
-                 help=f"env name: {', '.join(config_lib.ENV_NAMES)}")
-  p.add_argument("--backend", dest="env.backend", default=argparse.SUPPRESS,
-                 help=f"physics backend: {', '.join(config_lib.BACKENDS)} (default mjx)")
-  p.add_argument("--preset", default=None,
-                 help=f"named overrides applied after the env preset: {', '.join(PRESETS)}")
-  p.add_argument("--seeds", type=int, default=1, help="number of seeds vmapped in one program")
-  p.add_argument("--out", default=None, help="run directory")
+  p = _Parser(
+      prog="python -m swil_jax.train", usage="%(prog)s [-h] [--FLAG VALUE ...]",
+      formatter_class=_HelpFormatter,
+      description="Train SWIL (or a baseline) on a Brax env; every config field is a flag "
+                  "(--section.field VALUE; tuples comma-separated; booleans true/false). "
+                  "Precedence: defaults < env preset (--env) < --preset < --config < flags; "
+                  "the defaults shown are the dataclasses' (swil_jax/config.py), which the "
+                  "env preset and --preset change in part.")
+  for doc in config_lib.flag_docs():   # short flags: --env, --backend
+    if doc.alias:
+      p.add_argument("--" + doc.alias, dest=doc.name, default=argparse.SUPPRESS,
+                     metavar=_metavar(doc), help=f"same as --{doc.name} (default {doc.default})")
+  p.add_argument("--preset", default=None, metavar="{" + ",".join(PRESETS) + "}",
+                 help="named overrides applied after the env preset (swil_jax/config.py: "
+                      "PRESETS)")
+  p.add_argument("--seeds", type=int, default=1, metavar="N",
+                 help="number of seeds vmapped in one program")
+  p.add_argument("--out", default=None, metavar="DIR", help="run directory")
   p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
-  p.add_argument("--config", default=None, help="JSON file with (nested) config overrides")
+  p.add_argument("--config", default=None, metavar="FILE",
+                 help="JSON file with (nested) config overrides")
   p.add_argument("--wandb", action="store_true", help="also log to Weights & Biases (if installed)")
   p.add_argument("--no-progress", action="store_true", help="no progress bar")
   p.add_argument("--distributed", action="store_true",
                  help="multi-process run: jax.distributed.initialize() (auto-detects SLURM/OMPI; "
                       "also done when JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES, JAX_PROCESS_ID "
                       "are set); see docs/multihost.md")
-  _add_flags(p, TrainConfig)
+  _add_flags(p)
   return p
 
 
