@@ -4,7 +4,7 @@
       [--episodes 10] [--out data/hopper] [--backend mjx] [--num-envs 32]
       [--max-batches 4] [--seed 0] [--allow-fewer] [--overwrite]
 
-The expert's deterministic policy (`brax_compat.load_policy`) acts in
+The expert's deterministic policy (`brax_compat.load_expert_policy`) acts in
 `brax.envs.get_environment(NAME, backend=BACKEND)` (default arguments, no
 wrappers, so there is no auto-reset): `--num-envs` episodes at a time, one
 jitted `lax.scan` of `--episode-length` steps over `vmap`ped envs. Only full
@@ -17,7 +17,7 @@ episodes (`swil_jax.demos.select` takes the first n).
 Writes OUT/demos.npz and OUT/metadata.json with `swil_jax.demos.save_demos`,
 and, when the expert's policy files total under 1 MB, copies them (with
 expert.json and curve.json) into OUT/expert_policy/ so anyone can rebuild the
-expert (`load_policy("OUT/expert_policy")`) and regenerate the demos.
+expert (`load_expert_policy("OUT/expert_policy")`) and regenerate the demos.
 """
 import time
 
@@ -200,7 +200,7 @@ def make_demos(env_name: str, expert_dir: str, out_dir: str, *,
   from brax import envs
   expert_path = pathlib.Path(expert_dir)
   out_path = pathlib.Path(out_dir)
-  policy = brax_compat.load_policy(expert_path)
+  policy = brax_compat.load_expert_policy(expert_path)
   t_env = time.monotonic()
   env = envs.get_environment(env_name, backend=backend)
   env_build_s = time.monotonic() - t_env

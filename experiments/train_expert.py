@@ -11,7 +11,7 @@ arguments, episodes of 1000 steps. Brax's trainers run through
 Writes into DIR (default runs/experts/<env>):
   policy/, policy.json  the policy with the best deterministic eval return so
                         far (saved whenever it improves, so a killed run keeps
-                        it); `swil_jax.brax_compat.load_policy(DIR)` rebuilds
+                        it); `swil_jax.brax_compat.load_expert_policy(DIR)` rebuilds
                         the jitted obs -> action function.
   curve.json            one row per eval: env_steps, eval_return (mean over
                         the eval episodes, deterministic policy), its std,

@@ -19,8 +19,10 @@ Two things live here:
    use a tanh-Gaussian policy): an orbax checkpoint `policy/` holding
    `{"normalizer": {"mean", "std"}, "policy": <flax params>}` plus
    `policy.json` naming the algorithm and the network factory's arguments, so
-   that `load_policy` rebuilds the deterministic `obs -> action` function
-   without the trainer.
+   that `load_expert_policy` rebuilds the deterministic `obs -> action`
+   function without the trainer. (A training run's own SAC policy, a
+   different format in the same `policy.json` + `policy/` layout, is loaded
+   by `swil_jax.policy.load_policy`.)
 """
 import dataclasses
 import hashlib
@@ -170,7 +172,7 @@ def install_shims() -> bool:
 
 @dataclasses.dataclass(frozen=True)
 class PolicySpec:
-  """What `load_policy` needs to rebuild a Brax policy network.
+  """What `load_expert_policy` needs to rebuild a Brax policy network.
 
   Attributes:
     algo: "ppo" or "sac" (which Brax network factory made the params).
@@ -383,7 +385,7 @@ def read_spec(directory: PathLike) -> tuple[PolicySpec, dict]:
   return spec, info
 
 
-def load_policy(directory: PathLike) -> LoadedPolicy:
+def load_expert_policy(directory: PathLike) -> LoadedPolicy:
   """Restores a saved expert and returns its deterministic policy.
 
   Args:
@@ -419,3 +421,8 @@ def load_policy(directory: PathLike) -> LoadedPolicy:
     return dist.mode(logits)
 
   return LoadedPolicy(act=act, spec=spec, params=params, info=info)
+
+
+# The old name, the same as that of `swil_jax.policy.load_policy` (which loads a training
+# run's SAC policy); kept so that callers written against it keep working.
+load_policy = load_expert_policy

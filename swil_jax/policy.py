@@ -20,6 +20,10 @@ backend=...)`, unbatched, without time limit, action repeat or auto-reset (the r
 `episode_length` and `action_repeat` are in `read_policy_info(run_dir).env`).
 `wrapped=True` returns the training env itself (`rollout.make_env`: batched over a
 leading env axis, time limit, action repeat, auto-reset; use `rollout.reset/step`).
+
+A Brax-trained expert (experiments/train_expert.py, data/<env>/expert_policy/) is saved
+in the same `policy.json` + `policy/` layout (`swil_jax.fileio`) with Brax's networks;
+`swil_jax.brax_compat.load_expert_policy` loads that.
 """
 import dataclasses
 import functools

@@ -130,7 +130,7 @@ def test_shipped_expert_policy_reproduces_the_actions(name):
     np.testing.assert_allclose(np.asarray(controller(demos.observations)),
                                demos.actions, rtol=1e-6, atol=1e-7)
     return
-  policy = brax_compat.load_policy(DATA / name / "expert_policy")
+  policy = brax_compat.load_expert_policy(DATA / name / "expert_policy")
   assert policy.info["params_sha256"] == demos.metadata["policy_checksum"]
   assert brax_compat.files_checksum(
       DATA / name / "expert_policy" / brax_compat.POLICY_DIR
@@ -151,7 +151,7 @@ def test_replayed_expert_return_within_10_percent(name):
   demos = _demos(name)
   meta = demos.metadata
   env = _env(name, meta["backend"])
-  policy = brax_compat.load_policy(DATA / name / "expert_policy")
+  policy = brax_compat.load_expert_policy(DATA / name / "expert_policy")
   # Rebuild the reset key of the first shipped episode (make_demos: key =
   # PRNGKey(seed), split once per batch, then split into num_envs).
   key = jax.random.PRNGKey(meta["rollout"]["seed"])
@@ -220,7 +220,7 @@ def test_saved_policy_acts_like_brax_inference(spec, tmp_path):
       obs, jax.random.PRNGKey(0))
   brax_compat.save_policy(tmp_path, spec, norm, policy_params,
                           info={"env_steps": 123})
-  loaded = brax_compat.load_policy(tmp_path)
+  loaded = brax_compat.load_expert_policy(tmp_path)
   got = loaded.act(obs)
   assert got.shape == (6, spec.action_size)
   np.testing.assert_allclose(np.asarray(got), np.asarray(want), atol=1e-6)
@@ -231,7 +231,7 @@ def test_saved_policy_acts_like_brax_inference(spec, tmp_path):
   assert not np.allclose(np.asarray(shifted), np.asarray(got))
 
 
-def test_load_policy_rejects_tampered_checksum(tmp_path):
+def test_load_expert_policy_rejects_tampered_checksum(tmp_path):
   spec = brax_compat.PolicySpec(
       algo="sac", obs_size=3, action_size=1, normalize_observations=True,
       network_kwargs={"hidden_layer_sizes": [4]})
@@ -242,9 +242,9 @@ def test_load_policy_rejects_tampered_checksum(tmp_path):
   info["params_sha256"] = "0" * 64
   path.write_text(json.dumps(info))
   with pytest.raises(ValueError, match="sha256"):
-    brax_compat.load_policy(tmp_path)
+    brax_compat.load_expert_policy(tmp_path)
   with pytest.raises(FileNotFoundError, match="policy.json"):
-    brax_compat.load_policy(tmp_path / "nowhere")
+    brax_compat.load_expert_policy(tmp_path / "nowhere")
 
 
 def test_policy_spec_rejects_bad_fields():
