@@ -9,7 +9,6 @@ authors' code vs the paper's BCE surrogate). One JSON per variant in
 experiments/results/ablation/; experiments/results/ablation.md and ablation_<env>_<group>.png.
 """
 import argparse
-import time
 from pathlib import Path
 
 import common
@@ -61,25 +60,12 @@ def main() -> None:
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
   p.add_argument("--env", default="hopper")
   p.add_argument("--groups", default=",".join(GROUPS))
-  p.add_argument("--seeds", type=int, default=5)
-  p.add_argument("--steps", type=int, default=1_000_000)
-  p.add_argument("--preset", default=None)
-  p.add_argument("--results", default="experiments/results/ablation")
-  p.add_argument("--work", default="runs/ablation")
-  p.add_argument("--max-seconds", type=float, default=None)
-  p.add_argument("--render-only", action="store_true")
+  common.add_cell_flags(p, results="experiments/results/ablation", work="runs/ablation")
   a = p.parse_args()
-  results, t0 = Path(a.results), time.time()
-  if not a.render_only:
-    for g in a.groups.split(","):
-      for v, over in GROUPS[g].items():
-        if a.max_seconds is not None and time.time() - t0 > a.max_seconds:
-          break
-        cfg = common.base_config(a.env, preset=a.preset, algo="swil", num_demos=1,
-                                 total_steps=a.steps, **over)
-        common.run_cell(name(a.env, v), cfg, seeds=a.seeds, results=results, work=Path(a.work))
-  if results.exists():
-    print(render(results))
+  cells = ((name(a.env, v), common.base_config(a.env, preset=a.preset, algo="swil", num_demos=1,
+                                               total_steps=a.steps, **over))
+           for g in a.groups.split(",") for v, over in GROUPS[g].items())
+  common.run_cells(a, cells, render)
 
 
 if __name__ == "__main__":

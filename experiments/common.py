@@ -5,7 +5,12 @@ one program. Its result is one JSON file in the results directory, plus a minima
 run directory (config.json + metrics.jsonl) under `<results>/runs/<name>/` that the
 plot module can draw. A cell whose JSON exists is skipped, so a script resumes
 across GPU calls and sessions.
+
+A script is what picks its cells and how it renders them: its own flags, then
+`add_cell_flags` (seeds, steps, preset, results, work, time budget, --render-only), and
+`run_cells(args, cells, render)`.
 """
+import argparse
 import dataclasses
 import json
 import platform
@@ -14,7 +19,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Callable, Iterable, Optional
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -100,6 +105,38 @@ def run_cell(name: str, cfg: TrainConfig, *, seeds: int, results: Path,
   print(f"[done] {name}: return {record['return_mean']:.1f} +/- {record['return_std']:.1f}, "
         f"normalized {record['normalized_mean']}, {wall:.0f}s", flush=True)
   return record
+
+
+def add_cell_flags(p: argparse.ArgumentParser, *, results: str, work: str) -> None:
+  """The flags of every cell script: `run_cells` reads them."""
+  p.add_argument("--seeds", type=int, default=5)
+  p.add_argument("--steps", type=int, default=1_000_000)
+  p.add_argument("--preset", default=None,
+                 help="extra named preset of swil_jax.train.PRESETS, e.g. fast (GPU) or cpu")
+  p.add_argument("--results", default=results)
+  p.add_argument("--work", default=work)
+  p.add_argument("--max-seconds", type=float, default=None,
+                 help="start no new cell after this many seconds")
+  p.add_argument("--render-only", action="store_true")
+
+
+def run_cells(args: argparse.Namespace, cells: Iterable[tuple[str, TrainConfig]],
+              render: Callable[[Path], str]) -> None:
+  """Trains each (name, config) of `cells` in turn (`run_cell`), then prints `render`.
+
+  Nothing is trained with --render-only, and no new cell is started after --max-seconds
+  (`cells` may be a generator: a cell's config is built only when its turn comes).
+  `render(results)` runs when the results directory exists.
+  """
+  results, t0 = Path(args.results), time.time()
+  if not args.render_only:
+    for name, cfg in cells:
+      if args.max_seconds is not None and time.time() - t0 > args.max_seconds:
+        print("[stop] time budget reached", flush=True)
+        break
+      run_cell(name, cfg, seeds=args.seeds, results=results, work=Path(args.work))
+  if results.exists():
+    print(render(results))
 
 
 def load_results(results: Path) -> list[dict]:

@@ -7,7 +7,6 @@ One JSON per (env, ς) in experiments/results/sparsity/, skipped when present;
 experiments/results/sparsity.md and sparsity_<env>.png.
 """
 import argparse
-import time
 from pathlib import Path
 
 import common
@@ -41,25 +40,12 @@ def main() -> None:
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
   p.add_argument("--envs", default="ant,humanoid")
   p.add_argument("--subsample", default="1,20,100")
-  p.add_argument("--seeds", type=int, default=5)
-  p.add_argument("--steps", type=int, default=1_000_000)
-  p.add_argument("--preset", default=None)
-  p.add_argument("--results", default="experiments/results/sparsity")
-  p.add_argument("--work", default="runs/sparsity")
-  p.add_argument("--max-seconds", type=float, default=None)
-  p.add_argument("--render-only", action="store_true")
+  common.add_cell_flags(p, results="experiments/results/sparsity", work="runs/sparsity")
   a = p.parse_args()
-  results, t0 = Path(a.results), time.time()
-  if not a.render_only:
-    for env in a.envs.split(","):
-      for s in [int(x) for x in a.subsample.split(",")]:
-        if a.max_seconds is not None and time.time() - t0 > a.max_seconds:
-          break
-        cfg = common.base_config(env, preset=a.preset, algo="swil", num_demos=1, subsample=s,
-                                 total_steps=a.steps)
-        common.run_cell(name(env, s), cfg, seeds=a.seeds, results=results, work=Path(a.work))
-  if results.exists():
-    print(render(results))
+  cells = ((name(env, s), common.base_config(env, preset=a.preset, algo="swil", num_demos=1,
+                                             subsample=s, total_steps=a.steps))
+           for env in a.envs.split(",") for s in map(int, a.subsample.split(",")))
+  common.run_cells(a, cells, render)
 
 
 if __name__ == "__main__":

@@ -10,7 +10,6 @@ mean ± std over seeds, expert return, normalized return, the paper's SWIL figur
 Figure-2-style learning curves table1_<env>_<demos>demos.png.
 """
 import argparse
-import time
 from pathlib import Path
 
 import common
@@ -75,34 +74,17 @@ def main() -> None:
   p.add_argument("--envs", default=",".join(common.ENVS))
   p.add_argument("--demos", default="1,4,10")
   p.add_argument("--algos", default="swil")
-  p.add_argument("--seeds", type=int, default=5)
-  p.add_argument("--steps", type=int, default=1_000_000)
-  p.add_argument("--preset", default=None,
-                 help="extra named preset of swil_jax.train.PRESETS, e.g. fast (GPU) or cpu")
   p.add_argument("--checkpoint-every", type=int, default=0,
                  help="env steps between checkpoints; 0 (default): none, a cell is redone "
                       "whole if it is cut off (humanoid's replay alone is ~10 GB at 5 seeds)")
-  p.add_argument("--results", default="experiments/results/table1")
-  p.add_argument("--work", default="runs/table1")
-  p.add_argument("--max-seconds", type=float, default=None,
-                 help="start no new cell after this many seconds")
-  p.add_argument("--render-only", action="store_true")
+  common.add_cell_flags(p, results="experiments/results/table1", work="runs/table1")
   a = p.parse_args()
-  results, work = Path(a.results), Path(a.work)
-  t0 = time.time()
-  if not a.render_only:
-    for d in [int(x) for x in a.demos.split(",")]:
-      for env in a.envs.split(","):
-        for algo in a.algos.split(","):
-          if a.max_seconds is not None and time.time() - t0 > a.max_seconds:
-            print("[stop] time budget reached", flush=True)
-            break
-          cfg = common.base_config(env, preset=a.preset, algo=algo, num_demos=d,
-                                   total_steps=a.steps, checkpoint_every=a.checkpoint_every)
-          common.run_cell(cell_name(env, algo, d), cfg, seeds=a.seeds, results=results,
-                          work=work)
-  if results.exists():
-    print(render(results, results.parent / "table1.md"))
+  cells = ((cell_name(env, algo, d),
+            common.base_config(env, preset=a.preset, algo=algo, num_demos=d, total_steps=a.steps,
+                               checkpoint_every=a.checkpoint_every))
+           for d in map(int, a.demos.split(","))
+           for env in a.envs.split(",") for algo in a.algos.split(","))
+  common.run_cells(a, cells, lambda results: render(results, results.parent / "table1.md"))
 
 
 if __name__ == "__main__":
