@@ -43,7 +43,7 @@ import pathlib
 import platform
 import shlex
 import sys
-from typing import Any, Optional, Union
+from typing import Optional, Union
 
 import jax
 import numpy as np
@@ -355,11 +355,6 @@ def device_info() -> dict:
           "device_count": jax.device_count()}
 
 
-def write_json(path: pathlib.Path, obj: Any) -> None:
-  """Atomic JSON write (tmp file + os.replace), no NaN/inf."""
-  fileio.write_json_atomic(path, obj)
-
-
 def _finite(x) -> Optional[float]:
   x = float(x)
   return x if math.isfinite(x) else None
@@ -473,8 +468,8 @@ def train_expert(env_name: str, algo: str, preset: Preset, out_dir: PathLike,
           info={"env": env_name, "backend": backend, "env_steps": int(step),
                 "eval_return": ret, "eval_return_std": point["eval_return_std"],
                 "deterministic_eval_episodes": preset.num_eval_envs})
-    write_json(out / "curve.json", curve)
-    write_json(out / "expert.json", summarize("running"))
+    fileio.write_json_atomic(out / "curve.json", curve)
+    fileio.write_json_atomic(out / "expert.json", summarize("running"))
     if point["eval_return"] is None:
       raise _Stop("diverged")
     if budget_s is not None:
@@ -501,7 +496,7 @@ def train_expert(env_name: str, algo: str, preset: Preset, out_dir: PathLike,
       status = stop.status
   timings["train_call_s"] = round(time.monotonic() - t_train, 2)
   result = summarize(status)
-  write_json(out / "expert.json", result)
+  fileio.write_json_atomic(out / "expert.json", result)
   return result
 
 
