@@ -21,7 +21,6 @@ import argparse
 import dataclasses
 import json
 import os
-import platform
 import sys
 import tempfile
 import time
@@ -61,7 +60,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from swil_jax import demos as demos_lib  # noqa: E402
-from swil_jax import imitation, rollout, sharding, train  # noqa: E402
+from swil_jax import imitation, rollout, runlog, sharding, train  # noqa: E402
 from swil_jax.config import DiscConfig, EnvConfig, RewardConfig, SACConfig, TrainConfig  # noqa: E402
 from swil_jax.types import Transition  # noqa: E402
 
@@ -141,15 +140,8 @@ def time_layout(cfg: TrainConfig, env, imit, expert, layout: sharding.Layout, se
           "metrics_finite": finite, "q_loss": float(np.mean(np.asarray(m["q_loss"])))}
 
 
-def versions() -> dict:
-  import importlib.metadata as md
-  out = {"python": platform.python_version()}
-  for name in ("jax", "jaxlib", "flax", "optax", "brax", "mujoco", "mujoco-mjx", "numpy"):
-    try:
-      out[name] = md.version(name)
-    except md.PackageNotFoundError:
-      out[name] = None
-  return out
+# The packages whose versions the result file records.
+PACKAGES = ("jax", "jaxlib", "flax", "optax", "brax", "mujoco", "mujoco-mjx", "numpy")
 
 
 def main(args: argparse.Namespace) -> dict:
@@ -181,7 +173,7 @@ def main(args: argparse.Namespace) -> dict:
       "note": ("CPU with forced host devices: all 'devices' share the same "
                f"{os.cpu_count()} cores, so this checks that every layout compiles and runs "
                "at every device count; it is NOT a scaling measurement.") if forced else None,
-      "host_cpus": os.cpu_count(), "versions": versions(),
+      "host_cpus": os.cpu_count(), "versions": runlog.package_versions(PACKAGES),
       "args": vars(args), "config": dataclasses.asdict(cfg),
       "schedule": dataclasses.asdict(train.make_schedule(cfg, imit.uses_updates)),
       "seeds": [], "envs": [],

@@ -17,7 +17,6 @@ import argparse
 import dataclasses
 import json
 import os
-import platform
 import sys
 import tempfile
 import time
@@ -28,20 +27,13 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from swil_jax import demos as demos_lib  # noqa: E402
-from swil_jax import imitation, rollout, train  # noqa: E402
+from swil_jax import imitation, rollout, runlog, train  # noqa: E402
 from swil_jax.config import EnvConfig, SACConfig, TrainConfig  # noqa: E402
 from swil_jax.types import Transition  # noqa: E402
 
 
-def versions() -> dict:
-  import importlib.metadata as md
-  out = {"python": platform.python_version()}
-  for n in ("jax", "jaxlib", "flax", "optax", "brax", "mujoco", "mujoco-mjx", "numpy"):
-    try:
-      out[n] = md.version(n)
-    except md.PackageNotFoundError:
-      out[n] = None
-  return out
+# The packages whose versions the result file records.
+PACKAGES = ("jax", "jaxlib", "flax", "optax", "brax", "mujoco", "mujoco-mjx", "numpy")
 
 
 def random_demos(directory: str, env_name: str, backend: str, obs: int, act: int) -> str:
@@ -144,7 +136,7 @@ def main() -> None:
   demo_dir = random_demos(os.path.join(tmp, a.env), a.env, a.backend, obs, act)
 
   result = {"device": jax.devices()[0].device_kind, "platform": jax.devices()[0].platform,
-            "versions": versions(), "argv": sys.argv,
+            "versions": runlog.package_versions(PACKAGES), "argv": sys.argv,
             "config": {"env": a.env, "backend": a.backend, "num_envs": a.num_envs,
                        "batch_size": a.batch, "grad_updates_per_env_step": a.updates,
                        "discount": base.sac.discount, "chunk_env_steps": a.chunk,

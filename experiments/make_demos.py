@@ -25,10 +25,8 @@ _T0 = time.monotonic()
 
 # pylint: disable=g-import-not-at-top,wrong-import-position
 import argparse
-import importlib.metadata
 import os
 import pathlib
-import platform
 import shlex
 import shutil
 import sys
@@ -39,6 +37,7 @@ import numpy as np
 
 from swil_jax import brax_compat
 from swil_jax import demos as demos_lib
+from swil_jax import runlog
 
 ENVS = ("ant", "halfcheetah", "hopper", "humanoid", "walker2d")
 COPY_LIMIT_BYTES = 1 << 20
@@ -148,14 +147,8 @@ def flatten_episodes(batches: list[Rollout], picks: list[tuple[int, int]]
   return arrays, np.concatenate(ids)
 
 
-def _versions() -> dict:
-  out = {"python": platform.python_version()}
-  for pkg in ("jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "flax"):
-    try:
-      out[pkg] = importlib.metadata.version(pkg)
-    except importlib.metadata.PackageNotFoundError:
-      out[pkg] = None
-  return out
+# The packages whose versions metadata.json records.
+PACKAGES = ("jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "flax")
 
 
 def _dir_bytes(path: pathlib.Path) -> int:
@@ -271,7 +264,7 @@ def make_demos(env_name: str, expert_dir: str, out_dir: str, *,
       "subsets": "1 and 4 demos = the first 1 / 4 episodes (select takes the "
                  "first n)",
       "device": {"platform": dev.platform, "device_kind": dev.device_kind},
-      "versions": _versions(),
+      "versions": runlog.package_versions(PACKAGES),
       "timings": {"env_build_s": round(env_build_s, 2),
                   "total_s": round(time.monotonic() - _T0, 2)},
   }

@@ -36,11 +36,9 @@ import argparse
 import contextlib
 import dataclasses
 import datetime
-import importlib.metadata
 import math
 import os
 import pathlib
-import platform
 import shlex
 import sys
 from typing import Optional, Union
@@ -48,7 +46,7 @@ from typing import Optional, Union
 import jax
 import numpy as np
 
-from swil_jax import brax_compat, fileio
+from swil_jax import brax_compat, fileio, runlog
 
 PathLike = Union[str, os.PathLike]
 ENVS = ("ant", "halfcheetah", "hopper", "humanoid", "walker2d")
@@ -337,16 +335,9 @@ class _Stop(Exception):
     self.status = status
 
 
-def versions() -> dict:
-  """Versions of Python and the packages that shape the expert."""
-  out = {"python": platform.python_version()}
-  for pkg in ("jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "flax", "optax",
-              "orbax-checkpoint", "numpy"):
-    try:
-      out[pkg] = importlib.metadata.version(pkg)
-    except importlib.metadata.PackageNotFoundError:
-      out[pkg] = None
-  return out
+# The packages that shape the expert (their versions go into expert.json).
+PACKAGES = ("jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "flax", "optax",
+            "orbax-checkpoint", "numpy")
 
 
 def device_info() -> dict:
@@ -408,7 +399,7 @@ def train_expert(env_name: str, algo: str, preset: Preset, out_dir: PathLike,
       "steps_per_epoch": preset.steps_per_epoch,
       "obs_size": spec.obs_size, "action_size": spec.action_size,
       "budget_s": budget_s, "status": "running", "device": device_info(),
-      "versions": versions(), "command": command,
+      "versions": runlog.package_versions(PACKAGES), "command": command,
       "created": datetime.datetime.now(datetime.timezone.utc)
                  .replace(microsecond=0).isoformat(),
   }

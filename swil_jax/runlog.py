@@ -25,7 +25,7 @@ import shlex
 import sys
 import time
 from pathlib import Path
-from typing import Any, Iterator, Optional
+from typing import Any, Iterator, Optional, Sequence
 
 import jax
 
@@ -35,15 +35,24 @@ from swil_jax.config import ConfigError, config_from_dict
 from swil_jax.runlock import LOCK_FILE
 
 
-def _versions() -> dict[str, str]:
+# The packages whose versions a run's config.json records.
+RUN_PACKAGES = ("jax", "jaxlib", "flax", "optax", "brax", "mujoco", "mujoco-mjx",
+                "orbax-checkpoint", "numpy")
+
+
+def package_versions(packages: Sequence[str], *, missing: Optional[str] = None
+                     ) -> dict[str, Optional[str]]:
+  """{"python": its version, then each package: its installed version, or `missing`}.
+
+  The provenance record of run directories and of the experiments' result files.
+  """
   import importlib.metadata as md
   out = {"python": platform.python_version()}
-  for name in ("jax", "jaxlib", "flax", "optax", "brax", "mujoco", "mujoco-mjx",
-               "orbax-checkpoint", "numpy"):
+  for name in packages:
     try:
       out[name] = md.version(name)
     except md.PackageNotFoundError:
-      out[name] = "not installed"
+      out[name] = missing
   return out
 
 
@@ -163,7 +172,8 @@ class RunDir:
     if resume:
       self._check_stored_config(cfg_path, cfg, seeds)   # train() logs the resume event
     else:
-      record.update(versions=_versions(), argv=sys.argv, created=time.strftime("%Y-%m-%dT%H:%M:%S"),
+      record.update(versions=package_versions(RUN_PACKAGES, missing="not installed"),
+                    argv=sys.argv, created=time.strftime("%Y-%m-%dT%H:%M:%S"),
                     device=jax.devices()[0].device_kind)
       text = json.dumps(record, indent=2)
       with self._writes("the run's config", cfg_path, len(text)):
