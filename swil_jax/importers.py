@@ -131,24 +131,25 @@ def _float(a: np.ndarray, file, label, ndim: int) -> np.ndarray:
   return a
 
 
-def _rewards(a: np.ndarray, file, label) -> np.ndarray:
+def _per_step(a: np.ndarray, file, label, what: str) -> np.ndarray:
+  """[T] (or [T, 1]) numbers or bools as [T]; `what` names them in the error."""
   if a.ndim == 2 and a.shape[1] == 1:
     a = a[:, 0]
   if a.dtype.kind not in "fiub" or a.ndim != 1:
-    raise _err(file, label, f"must be [T] numbers, got dtype {a.dtype} shape "
+    raise _err(file, label, f"must be [T] {what}, got dtype {a.dtype} shape "
                f"{a.shape}")
-  a = a.astype(np.float64)
+  return a
+
+
+def _rewards(a: np.ndarray, file, label) -> np.ndarray:
+  a = _per_step(a, file, label, "numbers").astype(np.float64)
   if not np.isfinite(a).all():
     raise _err(file, label, "contains NaN/inf")
   return a
 
 
 def _flags(a: np.ndarray, file, label) -> np.ndarray:
-  if a.ndim == 2 and a.shape[1] == 1:
-    a = a[:, 0]
-  if a.dtype.kind not in "fiub" or a.ndim != 1:
-    raise _err(file, label, f"must be [T] flags, got dtype {a.dtype} shape "
-               f"{a.shape}")
+  a = _per_step(a, file, label, "flags")
   if not np.isin(a, (0, 1)).all():
     raise _err(file, label, "must hold only 0/1 (or bool)")
   return a.astype(bool)
