@@ -209,6 +209,27 @@ def _disc_metrics(loss, gp, entropy, lp, le) -> Metrics:
           "disc_accuracy": 0.5 * (jnp.mean(le > 0) + jnp.mean(lp < 0))}
 
 
+def _regularized_disc_loss(variables: dict, bce: jax.Array, lp: jax.Array, le: jax.Array,
+                           gp: jax.Array, *, entropy_coef: float, gp_coef: float
+                           ) -> tuple[jax.Array, tuple[dict, Metrics]]:
+  """What a discriminator's loss_fn returns to `_step`, from its BCE and gradient penalty.
+
+  Args:
+    variables: the discriminator's variables after the forward pass.
+    bce: the BCE loss; lp, le: the policy and expert logits; gp: the gradient penalty
+      (0 when unused).
+    entropy_coef, gp_coef: loss = bce - entropy_coef * mean Bernoulli entropy of D (both
+      batches) + gp_coef * gp.
+
+  Returns:
+    (loss, (the non-param variables, metrics)).
+  """
+  entropy = jnp.mean(bernoulli_entropy(jnp.concatenate([lp, le])))
+  loss = bce - entropy_coef * entropy + gp_coef * gp
+  rest = {k: v for k, v in variables.items() if k != "params"}
+  return loss, (rest, _disc_metrics(bce, gp, entropy, lp, le))
+
+
 # ----------------------------------------------------------------------------- GAIL / DAC
 
 
@@ -275,14 +296,12 @@ def make_adversarial(cfg: Any, obs_size: int, action_size: int, *, name: str,
                                  absorbing_expert=jnp.sum(expert.termination))
       else:
         bce = discriminator_loss(lp, le)
-      entropy = jnp.mean(bernoulli_entropy(jnp.concatenate([lp, le])))
       gp = jnp.zeros(())
       if gradient_penalty > 0:
         single = lambda x: module.apply(variables, x[None])[0]
         gp = discriminator.gradient_penalty(single, xp, xe, key)
-      loss = bce - entropy_coef * entropy + gradient_penalty * gp
-      rest = {k: v for k, v in variables.items() if k != "params"}
-      return loss, (rest, _disc_metrics(bce, gp, entropy, lp, le))
+      return _regularized_disc_loss(variables, bce, lp, le, gp, entropy_coef=entropy_coef,
+                                    gp_coef=gradient_penalty)
 
     return _step(optimizer, state, loss_fn)
 
@@ -366,16 +385,14 @@ def make_airl(cfg: Any, obs_size: int, action_size: int) -> imitation_reward.Imi
       variables = {**state.variables, "params": params}
       lp, le = logits(variables, policy, lpi_p), logits(variables, expert, lpi_e)
       bce = discriminator_loss(lp, le)
-      entropy = jnp.mean(bernoulli_entropy(jnp.concatenate([lp, le])))
       gp = jnp.zeros(())
       if gp_coef > 0:   # on g only: h and log pi do not see the interpolated features
         g_single = lambda x: module.apply(variables, x[None], jnp.zeros((1, obs_size)),
                                           jnp.zeros((1, obs_size)))[0]
         gp = discriminator.gradient_penalty(g_single, _features(policy, space),
                                             _features(expert, space), key)
-      loss = bce - entropy_coef * entropy + gp_coef * gp
-      rest = {k: v for k, v in variables.items() if k != "params"}
-      return loss, (rest, _disc_metrics(bce, gp, entropy, lp, le))
+      return _regularized_disc_loss(variables, bce, lp, le, gp, entropy_coef=entropy_coef,
+                                    gp_coef=gp_coef)
 
     return _step(optimizer, state, loss_fn)
 
