@@ -42,6 +42,13 @@ def git_commit() -> Optional[str]:
     return None
 
 
+def provenance() -> dict:
+  """Where a result comes from: device, platform, Python and jax versions, commit, command."""
+  return {"device": jax.devices()[0].device_kind, "platform": jax.devices()[0].platform,
+          "versions": {"python": platform.python_version(), "jax": jax.__version__},
+          "commit": git_commit(), "command": " ".join(sys.argv)}
+
+
 def base_config(env: str, *, preset: Optional[str] = None, **overrides: Any) -> TrainConfig:
   """The env preset of the CLI (+ a named preset), then keyword overrides (nested dicts)."""
   merged = train.PRESETS.get(env, {"env": {"name": env}})
@@ -89,11 +96,8 @@ def run_cell(name: str, cfg: TrainConfig, *, seeds: int, results: Path,
                  "normalized_per_seed": m.get("normalized_return_per_seed"),
                  "reward_mean": m.get("reward_mean"), "disc_loss": m.get("disc_loss")}
                 for m in result.metrics if "eval_return_per_seed" in m],
-      "config": dataclasses.asdict(cfg),
-      "device": jax.devices()[0].device_kind, "platform": jax.devices()[0].platform,
-      "versions": {"python": platform.python_version(), "jax": jax.__version__},
-      "commit": git_commit(), "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
-      "command": " ".join(sys.argv),
+      "config": dataclasses.asdict(cfg), **provenance(),
+      "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
   }
   record.update(extra or {})
   results.mkdir(parents=True, exist_ok=True)

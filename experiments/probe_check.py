@@ -11,7 +11,6 @@ the check's 0.45.
 """
 import dataclasses
 import json
-import platform
 import sys
 import tempfile
 import time
@@ -19,10 +18,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-import jax  # noqa: E402
-
-from swil_jax import config, probe, train  # noqa: E402
-from common import git_commit  # noqa: E402
+from swil_jax import config, fileio, probe, train  # noqa: E402
+from common import provenance  # noqa: E402
 
 CHECK = 0.45          # tests/test_learning_check.py: CHECK
 SWIL_CHECK = 0.70     # tests/test_learning_check.py: SWIL_CHECK
@@ -39,9 +36,7 @@ BUILD = {"check": probe.check_config, "swil_check": probe.swil_check_config}
 def main() -> None:
   demos = probe.save_goal_demos(Path(tempfile.mkdtemp()) / "point_goal")
   out = {"env": probe.NAME, "check": CHECK, "swil_check": SWIL_CHECK, "seeds": 2, "arms": {},
-         "device": jax.devices()[0].device_kind, "platform": jax.devices()[0].platform,
-         "versions": {"python": platform.python_version(), "jax": jax.__version__},
-         "commit": git_commit(), "command": " ".join(sys.argv)}
+         **provenance()}
   for arm, (which, algo, m) in ARMS.items():
     cfg = config.with_reward_factor(BUILD[which](demos, algo=algo), m)
     t0 = time.time()
@@ -55,7 +50,7 @@ def main() -> None:
   out["config"] = dataclasses.asdict(probe.check_config(demos))
   out["swil_check_config"] = dataclasses.asdict(probe.swil_check_config(demos))
   path = Path(__file__).resolve().parent / "results" / f"probe_check_{probe.NAME}_{out['platform']}.json"
-  path.write_text(json.dumps(out, indent=2))
+  fileio.atomic_write(path, json.dumps(out, indent=2))
   print(path)
 
 

@@ -12,7 +12,6 @@ experiments/results/probe_variants_point_goal_<platform>.json.
 import argparse
 import dataclasses
 import json
-import platform
 import sys
 import tempfile
 import time
@@ -20,9 +19,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-import jax  # noqa: E402
-from common import git_commit  # noqa: E402
-from swil_jax import config, probe, train  # noqa: E402
+from common import provenance  # noqa: E402
+from swil_jax import config, fileio, probe, train  # noqa: E402
 
 VARIANTS = {
     "potential": {},                                          # the preset itself
@@ -41,10 +39,7 @@ def main() -> None:
   p.add_argument("--steps", type=int, default=None, help="default: the preset's")
   a = p.parse_args()
   demos = probe.save_goal_demos(Path(tempfile.mkdtemp()) / "point_goal")
-  out = {"env": probe.NAME, "seeds": 2, "runs": [], "device": jax.devices()[0].device_kind,
-         "platform": jax.devices()[0].platform,
-         "versions": {"python": platform.python_version(), "jax": jax.__version__},
-         "commit": git_commit(), "command": " ".join(sys.argv)}
+  out = {"env": probe.NAME, "seeds": 2, "runs": [], **provenance()}
   for name in a.variants.split(","):
     if name not in VARIANTS:
       p.error(f"unknown variant {name!r}; valid: {', '.join(VARIANTS)}")
@@ -64,7 +59,7 @@ def main() -> None:
             flush=True)
   path = (Path(__file__).resolve().parent / "results"
           / f"probe_variants_{probe.NAME}_{out['platform']}.json")
-  path.write_text(json.dumps(out, indent=2))
+  fileio.atomic_write(path, json.dumps(out, indent=2))
   print(path)
 
 
