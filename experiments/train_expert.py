@@ -11,7 +11,7 @@ arguments, episodes of 1000 steps. Brax's trainers run through
 Writes into DIR (default runs/experts/<env>):
   policy/, policy.json  the policy with the best deterministic eval return so
                         far (saved whenever it improves, so a killed run keeps
-                        it); `swil_jax.brax_compat.load_policy(DIR)` rebuilds
+                        it); `swil_jax.brax_compat.load_expert_policy(DIR)` rebuilds
                         the jitted obs -> action function.
   curve.json            one row per eval: env_steps, eval_return (mean over
                         the eval episodes, deterministic policy), its std,
@@ -36,19 +36,17 @@ import argparse
 import contextlib
 import dataclasses
 import datetime
-import importlib.metadata
 import math
 import os
 import pathlib
-import platform
 import shlex
 import sys
-from typing import Any, Optional, Union
+from typing import Optional, Union
 
 import jax
 import numpy as np
 
-from swil_jax import brax_compat, fileio
+from swil_jax import brax_compat, fileio, runlog
 
 PathLike = Union[str, os.PathLike]
 ENVS = ("ant", "halfcheetah", "hopper", "humanoid", "walker2d")
@@ -337,27 +335,15 @@ class _Stop(Exception):
     self.status = status
 
 
-def versions() -> dict:
-  """Versions of Python and the packages that shape the expert."""
-  out = {"python": platform.python_version()}
-  for pkg in ("jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "flax", "optax",
-              "orbax-checkpoint", "numpy"):
-    try:
-      out[pkg] = importlib.metadata.version(pkg)
-    except importlib.metadata.PackageNotFoundError:
-      out[pkg] = None
-  return out
+# The packages that shape the expert (their versions go into expert.json).
+PACKAGES = ("jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "flax", "optax",
+            "orbax-checkpoint", "numpy")
 
 
 def device_info() -> dict:
   dev = jax.devices()[0]
   return {"platform": dev.platform, "device_kind": dev.device_kind,
           "device_count": jax.device_count()}
-
-
-def write_json(path: pathlib.Path, obj: Any) -> None:
-  """Atomic JSON write (tmp file + os.replace), no NaN/inf."""
-  fileio.write_json_atomic(path, obj)
 
 
 def _finite(x) -> Optional[float]:
@@ -413,7 +399,7 @@ def train_expert(env_name: str, algo: str, preset: Preset, out_dir: PathLike,
       "steps_per_epoch": preset.steps_per_epoch,
       "obs_size": spec.obs_size, "action_size": spec.action_size,
       "budget_s": budget_s, "status": "running", "device": device_info(),
-      "versions": versions(), "command": command,
+      "versions": runlog.package_versions(PACKAGES), "command": command,
       "created": datetime.datetime.now(datetime.timezone.utc)
                  .replace(microsecond=0).isoformat(),
   }
@@ -473,8 +459,8 @@ def train_expert(env_name: str, algo: str, preset: Preset, out_dir: PathLike,
           info={"env": env_name, "backend": backend, "env_steps": int(step),
                 "eval_return": ret, "eval_return_std": point["eval_return_std"],
                 "deterministic_eval_episodes": preset.num_eval_envs})
-    write_json(out / "curve.json", curve)
-    write_json(out / "expert.json", summarize("running"))
+    fileio.write_json_atomic(out / "curve.json", curve)
+    fileio.write_json_atomic(out / "expert.json", summarize("running"))
     if point["eval_return"] is None:
       raise _Stop("diverged")
     if budget_s is not None:
@@ -501,7 +487,7 @@ def train_expert(env_name: str, algo: str, preset: Preset, out_dir: PathLike,
       status = stop.status
   timings["train_call_s"] = round(time.monotonic() - t_train, 2)
   result = summarize(status)
-  write_json(out / "expert.json", result)
+  fileio.write_json_atomic(out / "expert.json", result)
   return result
 
 
