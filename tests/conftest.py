@@ -11,13 +11,14 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # version, so a hit returns the executable that compiling would have produced (checked by
 # hand: one tiny CLI run, cache cold vs hit, gives the same metrics.jsonl; and the second run
 # of test_checkpoint_every_zero..., which must equal the first, reuses the first's programs).
-# SWIL_TEST_JAX_CACHE="" turns it off; any other value is the directory to use.
+# SWIL_TEST_JAX_CACHE="" turns it off; any other value is the directory to use. No size
+# limit is set: jax's LRU eviction (jax_compilation_cache_max_size) needs the `filelock`
+# package, and without it every cache read failed with a warning (the cache did nothing).
 JAX_CACHE_DIR = os.environ.get("SWIL_TEST_JAX_CACHE",
                                str(Path(__file__).resolve().parent.parent / ".pytest_jax_cache"))
 JAX_CACHE_ENV = {"JAX_COMPILATION_CACHE_DIR": JAX_CACHE_DIR,
                  "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
-                 "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0",
-                 "JAX_COMPILATION_CACHE_MAX_SIZE": str(4 << 30)} if JAX_CACHE_DIR else {}
+                 "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0"} if JAX_CACHE_DIR else {}
 os.environ.update(JAX_CACHE_ENV)
 
 import jax
@@ -32,7 +33,6 @@ if JAX_CACHE_DIR:   # in case jax was imported before this file (its flags read 
   jax.config.update("jax_compilation_cache_dir", JAX_CACHE_DIR)
   jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
   jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-  jax.config.update("jax_compilation_cache_max_size", 4 << 30)
 
 PENDULUM_EPISODE = 200
 
