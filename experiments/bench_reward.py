@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import jaxlib
 import numpy as np
 
-from swil_jax import reward as R
+from swil_jax.rewards import sliced_wasserstein as R
 
 BATCHES = (256, 4096)
 SLICES = (1, 10, 64)

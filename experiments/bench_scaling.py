@@ -60,7 +60,8 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from swil_jax import demos as demos_lib  # noqa: E402
-from swil_jax import imitation, rollout, runlog, sharding, train  # noqa: E402
+from swil_jax import rollout, runlog, sharding, train  # noqa: E402
+from swil_jax.rewards import registry  # noqa: E402
 from swil_jax.config import DiscConfig, EnvConfig, RewardConfig, SACConfig, TrainConfig  # noqa: E402
 from swil_jax.types import Transition  # noqa: E402
 
@@ -162,7 +163,7 @@ def main(args: argparse.Namespace) -> dict:
   cfg = bench_config(args, demos)
   train.validate(cfg)
   expert = train.load_expert(cfg, obs, act).transitions
-  imit = imitation.make(cfg.algo, cfg, obs, act)
+  imit = registry.make(cfg.algo, cfg, obs, act)
   forced = args.cpu_devices or None
   result = {
       "what": "env steps/s of the compiled training chunk vs device count "

@@ -27,7 +27,9 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from swil_jax import demos as demos_lib  # noqa: E402
-from swil_jax import imitation, rollout, runlog, train  # noqa: E402
+from swil_jax import rollout, runlog, train  # noqa: E402
+from swil_jax.learners import offpolicy  # noqa: E402
+from swil_jax.rewards import registry  # noqa: E402
 from swil_jax.config import EnvConfig, SACConfig, TrainConfig  # noqa: E402
 from swil_jax.types import Transition  # noqa: E402
 
@@ -54,8 +56,8 @@ def random_demos(directory: str, env_name: str, backend: str, obs: int, act: int
 def time_ours(cfg: TrainConfig, env, seeds: int, repeats: int) -> dict:
   obs, act = rollout.obs_size(env), rollout.action_size(env)
   expert = train.load_expert(cfg, obs, act)
-  imit = imitation.make(cfg.algo, cfg, obs, act)
-  pipe = train.compile_pipeline(train.make_train(cfg, env, env, imit))
+  imit = registry.make(cfg.algo, cfg, obs, act)
+  pipe = train.compile_pipeline(offpolicy.make_train(cfg, env, env, imit))
   t0 = time.time()
   state = pipe.init(jax.random.split(jax.random.key(0), seeds), expert.transitions)
   jax.block_until_ready(state)

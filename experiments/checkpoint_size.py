@@ -18,9 +18,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import jax  # noqa: E402
 
-from swil_jax import imitation as imitation_lib  # noqa: E402
 from swil_jax import rollout  # noqa: E402
 from swil_jax import train  # noqa: E402
+from swil_jax.learners import offpolicy  # noqa: E402
+from swil_jax.rewards import registry  # noqa: E402
 from swil_jax.checkpoint import state_bytes  # noqa: E402
 
 
@@ -29,8 +30,8 @@ def sizes(cfg, seeds: int) -> dict:
   env = rollout.make_env(cfg.env)
   obs, act = rollout.obs_size(env), rollout.action_size(env)
   expert = train.load_expert(cfg, obs, act)
-  imit = imitation_lib.make(cfg.algo, cfg, obs, act)
-  pipe = train.compile_pipeline(train.make_train(cfg, env, env, imit))
+  imit = registry.make(cfg.algo, cfg, obs, act)
+  pipe = train.compile_pipeline(offpolicy.make_train(cfg, env, env, imit))
   keys, _ = train._seed_keys(cfg.seed, seeds)
   shape = jax.eval_shape(pipe.init, keys, expert.transitions)
   parts = {f.name: state_bytes(getattr(shape, f.name)) for f in dataclasses.fields(shape)}

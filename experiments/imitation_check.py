@@ -67,8 +67,9 @@ VARIANTS = {
     "authors-transport-std-absorbing": {"disc": {"bounded": False},
                                         "reward": {"form": "transport", "standardize": True,
                                                    "atom_weight": "unit", "absorbing": True}},
-    # The Kantorovich-potential reward (reward.py: kantorovich_potential) on standardized,
-    # unbounded slices, unit weights (the potential is already per probability measure).
+    # The Kantorovich-potential reward (rewards/sliced_wasserstein.py: kantorovich_potential)
+    # on standardized, unbounded slices, unit weights (the potential is already per
+    # probability measure).
     "authors-potential-std": {"disc": {"bounded": False},
                               "reward": {"form": "potential", "standardize": True,
                                          "atom_weight": "unit"}},

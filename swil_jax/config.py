@@ -25,17 +25,17 @@ BACKENDS = ("mjx", "positional", "generalized", "spring")
 SPACES = ("s", "sa", "ss", "sas", "sas_absorbing")
 DISC_LOSSES = ("max_sw", "bce")
 EXPERT_LABELS = (0, 1)
-REWARD_RULES = ("nearest", "right")       # swil_jax/reward.py: RULES
+REWARD_RULES = ("nearest", "right")       # swil_jax/rewards/sliced_wasserstein.py: RULES
 ATOM_WEIGHTS = ("unit", "1/n")
-REWARD_FORMS = ("replacement", "transport", "potential")  # swil_jax/reward.py: FORMS
-ACTIVATIONS = ("tanh", "relu", "elu", "silu")  # swil_jax/discriminator.py: _ACTIVATIONS
-DAC_REWARDS = ("logit", "softplus")       # swil_jax/baselines.py
-BC_LOSSES = ("mse", "nll")                # swil_jax/bc.py
+REWARD_FORMS = ("replacement", "transport", "potential")  # rewards/sliced_wasserstein.py: FORMS
+ACTIVATIONS = ("tanh", "relu", "elu", "silu")  # swil_jax/rewards/projection.py: _ACTIVATIONS
+DAC_REWARDS = ("logit", "softplus")       # swil_jax/rewards/baselines.py
+BC_LOSSES = ("mse", "nll")                # swil_jax/learners/bc.py
 
 # The algorithms (`--algo`), each with the config fields whose max is its imitation update
 # batch: the replay (and expert) samples of one discriminator / projection-net update, the
-# `update_batch_size` of the reward that swil_jax/imitation.py builds (`make` checks that
-# they agree). (): no imitation updates are scheduled.
+# `update_batch_size` of the reward that swil_jax/rewards/registry.py builds (`make` checks
+# that they agree). (): no imitation updates are scheduled.
 UPDATE_BATCH_FIELDS: dict[str, tuple[str, ...]] = {
     "airl": ("disc.batch_size",),
     "bc": (),
@@ -48,7 +48,8 @@ UPDATE_BATCH_FIELDS: dict[str, tuple[str, ...]] = {
     "swil": ("disc.batch_size", "reward.num_atoms"),
 }
 ALGORITHMS = tuple(sorted(UPDATE_BATCH_FIELDS))
-# Algorithms with their own learner (swil_jax/ppo.py, swil_jax/bc.py): no replay buffer.
+# Algorithms with their own learner (swil_jax/learners/ppo.py, learners/bc.py): no replay
+# buffer.
 OWN_LEARNER = ("gail-ppo", "bc")
 
 
@@ -126,7 +127,7 @@ class DiscConfig:
                    "\"surr_loss\")", choices=DISC_LOSSES)
   # The authors' code labels expert 0, policy 1, which (with `bounded`) puts the policy
   # atoms above the expert's; with reward.rule "right" that orientation decides the
-  # sign of the reward's bias (swil_jax/reward.py: nearest_atom).
+  # sign of the reward's bias (swil_jax/rewards/sliced_wasserstein.py: nearest_atom).
   expert_label: int = _opt(1, "bce: the label of expert samples (policy samples get 1 - it); "
                            "the authors' code uses 0", choices=EXPERT_LABELS)
   bounded: bool = _opt(False, "a tanh after the head psi: projections in [-1, 1] (the "
@@ -153,13 +154,14 @@ class RewardConfig:
   scale: float = _opt(1.0, "multiplies the SWIL reward")
   rule: str = _opt("nearest", "which policy atom a sample replaces: nearest (the paper), or "
                    "right: the first atom >= the sample (the authors' default \"diff\"; "
-                   "reward.py: nearest_atom)", choices=REWARD_RULES)
+                   "rewards/sliced_wasserstein.py: nearest_atom)", choices=REWARD_RULES)
   form: str = _opt("replacement", "replacement: minus the change of W2^2 when the sample "
                    "replaces its atom (eq. 5); transport: minus the sample's squared distance "
                    "to the matched expert quantile (smooth in x; the authors' non-default "
                    "branch); potential: minus the Kantorovich potential of W2^2 (its first "
                    "variation in the policy measure), shifted to 0 at the worst policy atom, "
-                   "so >= 0 on the policy's support (reward.py: FORMS)", choices=REWARD_FORMS)
+                   "so >= 0 on the policy's support (rewards/sliced_wasserstein.py: FORMS)",
+                   choices=REWARD_FORMS)
   atom_weight: str = _opt("unit", "weight of one atom in the reward: unit (per-slice term "
                           "(x-e)^2 - (a-e)^2) or 1/n (divided by n: the exact change of "
                           "SW2^2; the authors' default)", choices=ATOM_WEIGHTS)
@@ -167,7 +169,7 @@ class RewardConfig:
                        "sample time; false: the reward is computed once, when a transition "
                        "is collected (with that moment's atoms), and stored in the replay "
                        "buffer (the authors' code)")
-  absorbing: bool = _opt(False, "DAC's absorbing states (swil_jax/spaces.py): a terminal "
+  absorbing: bool = _opt(False, "DAC's absorbing states (swil_jax/rewards/spaces.py): a terminal "
                          "transition leads to an absorbing self-loop with its own SWIL reward "
                          "r_abs, whose discounted tail gamma / (1 - gamma) * r_abs is added "
                          "to the terminal step's reward; policy and expert measures hold one "
@@ -214,7 +216,7 @@ class BCConfig:
   batch_size: int = _opt(256, "demo transitions per step (sampled with replacement)")
   learning_rate: float = _opt(1e-3, "Adam learning rate")
   loss: str = _opt("mse", "mse: squared error of the deterministic action tanh(mean(s)); "
-                   "nll: negative log-likelihood of the tanh-Gaussian (swil_jax/bc.py)",
+                   "nll: negative log-likelihood of the tanh-Gaussian (swil_jax/learners/bc.py)",
                    choices=BC_LOSSES)
   fit_normalizer: bool = _opt(True, "feed the demo observations to an enabled SAC "
                               "observation normaliser first")

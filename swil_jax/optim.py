@@ -1,8 +1,8 @@
 """One gradient step, shared by every learner and discriminator (issue 15).
 
 `gradient_step` is grad -> (optional reduction, e.g. a pmean over devices) ->
-optimizer.update -> apply, the block that sac.py, discriminator.py, baselines.py, bc.py
-and ppo.py each wrote by hand.
+optimizer.update -> apply, the block that sac.py, rewards/projection.py,
+rewards/baselines.py, learners/bc.py and learners/ppo.py each wrote by hand.
 """
 from typing import Any, Callable, Optional
 

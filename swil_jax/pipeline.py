@@ -1,6 +1,6 @@
 """The contracts between a learner, the device layout and the host loop.
 
-A learner (swil_jax/offpolicy.py: the SAC scan; swil_jax/ppo.py; swil_jax/bc.py) builds
+A learner (swil_jax/learners/: offpolicy.py, the SAC scan; ppo.py; bc.py) builds
 a `Pipeline` for ONE seed: pure `init`, `chunk` and `evaluate` functions plus the static
 `Schedule` the host loop (swil_jax/train.py) iterates. swil_jax/sharding.py vmaps and
 jits it over seeds and places it on devices; a learner that supports env sharding reads
@@ -34,7 +34,7 @@ class TrainState:
 
 @dataclasses.dataclass(frozen=True)
 class Schedule:
-  """Static loop sizes derived from a TrainConfig (swil_jax/offpolicy.py docstring).
+  """Static loop sizes derived from a TrainConfig (swil_jax/learners/offpolicy.py docstring).
 
   The host loop reads num_chunks, chunk_env_steps, eval_every_chunks,
   checkpoint_every_chunks and total_env_steps; the other fields are the off-policy
@@ -69,7 +69,7 @@ def checkpoint_chunks(checkpoint_every: int, chunk_steps: int) -> int:
 
 
 def make_schedule(cfg: TrainConfig, uses_updates: bool = True) -> Schedule:
-  """The off-policy learner's loop sizes (uses_updates: the reward's, see imitation_reward)."""
+  """The off-policy learner's loop sizes (uses_updates: the reward's, see rewards.interface)."""
   e = cfg.num_envs
   g = max(1, round(e * cfg.utd_ratio))
   if uses_updates:

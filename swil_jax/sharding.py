@@ -72,7 +72,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from swil_jax import config as config_lib
-from swil_jax import offpolicy
+from swil_jax.learners import offpolicy
 from swil_jax.config import ConfigError
 from swil_jax.pipeline import (  # noqa: F401  (ShardAxis: re-exported, it lived here)
     Pipeline, PipelineBuilder, ShardAxis, TrainState)

@@ -1,11 +1,12 @@
 """The algorithm table, the host loop (`train()`) and the CLI (`python -m swil_jax.train`).
 
-The compiled step is the learner's (swil_jax/offpolicy.py for SAC-based algorithms,
-swil_jax/ppo.py and swil_jax/bc.py for their own): a `pipeline.Pipeline` of init, chunk
-and evaluate, placed on devices by swil_jax/sharding.py. The host loop here runs one
-chunk after another and, between chunks, flattens metrics, checks for divergence,
-evaluates, logs (swil_jax/runlog.py) and checkpoints. docs/architecture.md has the
-layers; the names other code used to import from here are re-exported below.
+The compiled step is the learner's (swil_jax/learners/offpolicy.py for SAC-based
+algorithms, swil_jax/learners/ppo.py and swil_jax/learners/bc.py for their own): a
+`pipeline.Pipeline` of init, chunk and evaluate, placed on devices by
+swil_jax/sharding.py. The host loop here runs one chunk after another and, between
+chunks, flattens metrics, checks for divergence, evaluates, logs (swil_jax/runlog.py)
+and checkpoints. docs/architecture.md has the layers; the names other code used to import
+from here are re-exported below.
 """
 import argparse
 import dataclasses
@@ -20,20 +21,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from swil_jax import bc
 from swil_jax import config as config_lib
 from swil_jax import demos as demos_lib
-from swil_jax import imitation as imitation_lib
-from swil_jax import ppo
 from swil_jax import preempt
 from swil_jax import rollout
 from swil_jax import runlock
 from swil_jax import sharding
+from swil_jax.learners import bc, ppo
+from swil_jax.rewards import registry
 # Re-exported: the names this module owned before the contracts moved down.
 from swil_jax.config import (  # noqa: F401
     PRESETS, ConfigError, TrainConfig, config_from_dict)
 from swil_jax.config import merge as _merge  # noqa: F401
-from swil_jax.offpolicy import make_train  # noqa: F401
+from swil_jax.learners.offpolicy import make_train  # noqa: F401
 from swil_jax.pipeline import (  # noqa: F401
     Pipeline, Schedule, TrainState, checkpoint_chunks, make_schedule)
 from swil_jax.sharding import compile_pipeline  # noqa: F401
@@ -136,8 +136,8 @@ def _seed_keys(seed: int, seeds: int) -> tuple[jax.Array, jax.Array]:
 
 
 # The algorithm table: algorithms with their own learner instead of SAC's scan
-# (swil_jax/offpolicy.py, the default), by make_pipeline factory; the reward of every
-# algorithm comes from swil_jax/imitation.py.
+# (swil_jax/learners/offpolicy.py, the default), by make_pipeline factory; the reward of
+# every algorithm comes from swil_jax/rewards/registry.py.
 ON_POLICY: dict[str, Callable[..., Pipeline]] = {
     "gail-ppo": ppo.make_pipeline, "bc": bc.make_pipeline}
 assert tuple(ON_POLICY) == config_lib.OWN_LEARNER
@@ -196,7 +196,7 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, out_dir: Optional[str], resume:
   env = rollout.make_env(cfg.env)
   obs_size, action_size = rollout.obs_size(env), rollout.action_size(env)
   expert = load_expert(cfg, obs_size, action_size, demos=demo_file)
-  imit = imitation_lib.make(cfg.algo, cfg, obs_size, action_size)
+  imit = registry.make(cfg.algo, cfg, obs_size, action_size)
   run = (runlog.RunDir(out_dir, cfg=cfg, seeds=seeds, resume=resume, wandb=wandb, checked=True)
          if out_dir else None)
   if cfg.algo in ON_POLICY:  # own learners (PPO, BC): same Pipeline shape, one device

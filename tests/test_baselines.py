@@ -8,9 +8,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from swil_jax import baselines, imitation, spaces
+from swil_jax.rewards import baselines, projection, registry, spaces
 from swil_jax.config import DiscConfig, EnvConfig, RewardConfig, SACConfig, TrainConfig
-from swil_jax.imitation import PolicyContext
+from swil_jax.rewards.interface import PolicyContext
 from swil_jax.types import Transition
 
 O, A = 3, 2
@@ -60,7 +60,7 @@ def _np_features(t: Transition, space: str = "sa") -> np.ndarray:
 
 
 def test_registry_lists_every_baseline():
-  names = imitation.algorithms()
+  names = registry.algorithms()
   for name in ("gail", "gail-sn", "dac", "airl", "pwil", "gail-ppo", "bc"):
     assert name in names
 
@@ -92,7 +92,7 @@ def test_discriminator_loss_with_absorbing_weights_vs_numpy():
 
 
 def test_gail_reward_of_a_linear_discriminator_vs_numpy():
-  imit = imitation.make("gail", _cfg(), O, A)
+  imit = registry.make("gail", _cfg(), O, A)
   state = imit.init(jax.random.key(0), None)
   w, b = np.array([0.5, -1.0, 0.25, 2.0, -0.5]), 0.3
   state = state.replace(variables=_set_dense(state.variables, ("psi",), w, b))
@@ -118,7 +118,7 @@ def _dac_numpy_loss(w, b, xp, xe, x_abs, n_p, n_e, gp_coef, ent_coef):
 
 def test_dac_update_optimizes_bce_minus_entropy_plus_gradient_penalty():
   cfg = _cfg()
-  imit = imitation.make("dac", cfg, O, A)
+  imit = registry.make("dac", cfg, O, A)
   state = imit.init(jax.random.key(0), None)
   w, b = np.array([0.5, -1.0, 0.25, 2.0, -0.5, 0.7]), 0.3
   state = state.replace(variables=_set_dense(state.variables, ("psi",), w, b))
@@ -148,7 +148,7 @@ def test_dac_update_optimizes_bce_minus_entropy_plus_gradient_penalty():
 
 def test_dac_reward_folds_the_absorbing_tail_into_terminal_transitions():
   cfg = _cfg(sac=SACConfig(discount=0.9))
-  imit = imitation.make("dac", cfg, O, A)
+  imit = registry.make("dac", cfg, O, A)
   state = imit.init(jax.random.key(0), None)
   w, b = np.array([0.5, -1.0, 0.25, 2.0, -0.5, 0.7]), -0.3
   state = state.replace(variables=_set_dense(state.variables, ("psi",), w, b))
@@ -161,7 +161,7 @@ def test_dac_reward_folds_the_absorbing_tail_into_terminal_transitions():
 
 def test_airl_logits_update_and_reward_vs_numpy():
   cfg = _cfg(sac=SACConfig(discount=0.95))
-  imit = imitation.make("airl", cfg, O, A)
+  imit = registry.make("airl", cfg, O, A)
   state = imit.init(jax.random.key(0), None)
   wg, bg = np.array([0.4, -0.3, 1.0, 0.2, -0.6]), 0.1
   wh, bh = np.array([0.7, 0.0, -0.5]), 0.25
@@ -194,7 +194,7 @@ def _separable(seed, n):
 
 def test_gail_learns_to_separate_and_rewards_expert_like_samples():
   cfg = _cfg(disc=DiscConfig(hidden=(16,), batch_size=64, learning_rate=3e-3))
-  imit = imitation.make("gail", cfg, O, A)
+  imit = registry.make("gail", cfg, O, A)
   state = imit.init(jax.random.key(0), None)
   update = jax.jit(lambda s, p, e, k: imit.update(s, p, e, k, PolicyContext()))
   for i in range(200):
@@ -209,8 +209,8 @@ def test_gail_learns_to_separate_and_rewards_expert_like_samples():
 
 def test_gail_sn_power_iteration_tracks_the_top_singular_value():
   cfg = _cfg(disc=DiscConfig(hidden=(16, 16), batch_size=64, learning_rate=1e-3))
-  imit = imitation.make("gail-sn", cfg, O, A)
-  plain = imitation.make("gail", cfg, O, A)
+  imit = registry.make("gail-sn", cfg, O, A)
+  plain = registry.make("gail", cfg, O, A)
   assert "batch_stats" not in plain.init(jax.random.key(0), None).variables
   state = imit.init(jax.random.key(0), None)
   update = jax.jit(lambda s, p, e, k: imit.update(s, p, e, k, PolicyContext()))
@@ -224,8 +224,8 @@ def test_gail_sn_power_iteration_tracks_the_top_singular_value():
     np.testing.assert_allclose(sigma, np.linalg.svd(kernel, compute_uv=False)[0], rtol=0.03)
   # Each normalized layer has spectral norm ~1 and tanh is 1-Lipschitz, so the logit's
   # input gradient has norm <= ~1.
-  logit = lambda x: baselines.discriminator.apply(
-      baselines.discriminator.make_nets(dataclasses.replace(cfg.disc, spectral_norm=True),
+  logit = lambda x: projection.apply(
+      projection.make_nets(dataclasses.replace(cfg.disc, spectral_norm=True),
                                         num_outputs=1), state.variables, x[None])[0, 0]
   x = jax.random.normal(jax.random.key(9), (256, O + A)) * 2
   norms = jnp.linalg.norm(jax.vmap(jax.grad(logit))(x), axis=-1)
@@ -244,7 +244,7 @@ def test_baseline_config_errors_name_the_field():
   with pytest.raises(ValueError, match="baselines.pwil_beta"):
     baselines.baseline_config(WithBaselines(baselines.BaselineConfig(pwil_beta=0.0)))
   with pytest.raises(ValueError, match="sac.discount"):
-    imitation.make("dac", _cfg(sac=SACConfig(discount=1.0)), O, A)
+    registry.make("dac", _cfg(sac=SACConfig(discount=1.0)), O, A)
 
 
 # ----------------------------------------------------------------------------- PWIL
@@ -288,7 +288,7 @@ def _pwil_run(n, horizon, steps, dones_term, dones_trunc, seed, num_envs=2):
   rng = np.random.default_rng(seed)
   cfg = TrainConfig(env=EnvConfig(episode_length=horizon), num_envs=num_envs,
                     reward=RewardConfig(space="sa"))
-  imit = imitation.make("pwil", cfg, O, A)
+  imit = registry.make("pwil", cfg, O, A)
   expert = _batch(seed, n)
   state = imit.init(jax.random.key(0), expert)
   observe = jax.jit(lambda s, t: imit.observe(s, t, PolicyContext()))
@@ -335,7 +335,7 @@ def test_pwil_state_holds_remaining_integer_weights():
 def test_pwil_reward_hand_computed():
   # d = 1 ("s", O = 1), expert atoms 0 and 2: std 1, weights 1/2 each; T = 2 steps of 1/2.
   cfg = TrainConfig(env=EnvConfig(episode_length=2), num_envs=1, reward=RewardConfig(space="s"))
-  imit = imitation.make("pwil", cfg, 1, 1)
+  imit = registry.make("pwil", cfg, 1, 1)
   one = lambda x, trunc=0.0: Transition(
       observation=jnp.asarray([[x]]), action=jnp.zeros((1, 1)), reward=jnp.zeros(1),
       next_observation=jnp.zeros((1, 1)), termination=jnp.zeros(1),
@@ -391,8 +391,8 @@ def test_swil_reward_offset_adds_a_constant_per_step():
   """reward.offset (the survival bonus) shifts every SWIL reward by exactly itself,
   before and after the projection net and atoms exist."""
   cfg = _cfg(reward=RewardConfig(num_atoms=8), disc=DiscConfig(hidden=(8,), batch_size=8))
-  plain = imitation.make("swil", cfg, O, A)
-  shifted = imitation.make("swil", dataclasses.replace(
+  plain = registry.make("swil", cfg, O, A)
+  shifted = registry.make("swil", dataclasses.replace(
       cfg, reward=RewardConfig(num_atoms=8, offset=0.25)), O, A)
   expert = _batch(5, 32, shift=1.0)
   state = plain.init(jax.random.key(0), expert)

@@ -55,7 +55,8 @@ def test_every_field_has_help_and_its_choices_are_the_lists_validate_checks():
   assert with_choices.keys() == CHOICE_LISTS.keys()
   for name, choices in with_choices.items():
     assert choices is CHOICE_LISTS[name], name   # the same object, not a copy
-  from swil_jax import baselines, bc
+  from swil_jax.learners import bc
+  from swil_jax.rewards import baselines
   assert baselines.DAC_REWARDS is config.DAC_REWARDS and bc.BC_LOSSES is config.BC_LOSSES
 
 

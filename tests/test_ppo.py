@@ -7,7 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from swil_jax import imitation, ppo, rollout, train
+from swil_jax import rollout, train
+from swil_jax.learners import ppo
+from swil_jax.rewards import registry
 from swil_jax import sac as sac_lib
 from swil_jax.config import DiscConfig, EnvConfig, SACConfig, TrainConfig
 
@@ -95,7 +97,7 @@ def _cfg(**kw) -> TrainConfig:
 def test_make_pipeline_rejects_indivisible_minibatches():
   cfg = _cfg()
   env = rollout.make_env(cfg.env)
-  imit = imitation.make("gail-ppo", cfg, 4, 1)
+  imit = registry.make("gail-ppo", cfg, 4, 1)
   with pytest.raises(ValueError, match="num_minibatches"):
     ppo.make_pipeline(cfg, env, env, imit,
                       ppo_cfg=ppo.PPOConfig(unroll_length=5, num_minibatches=3))
@@ -108,7 +110,7 @@ def _run(cfg, ppo_cfg, demos, seeds=1, evaluate=True):
   o, a = rollout.obs_size(env), rollout.action_size(env)
   cfg = dataclasses.replace(cfg, demos=demos)
   expert = train.load_expert(cfg, o, a)
-  imit = imitation.make(cfg.algo, cfg, o, a)
+  imit = registry.make(cfg.algo, cfg, o, a)
   pipe = train.compile_pipeline(ppo.make_pipeline(cfg, env, env, imit, ppo_cfg=ppo_cfg))
   keys = jax.random.split(jax.random.key(0), seeds)
   state = pipe.init(keys, expert.transitions)

@@ -1,4 +1,4 @@
-"""Tests for swil_jax.reward: sliced W2 vs POT, the reward vs a brute force."""
+"""Tests for swil_jax.rewards.sliced_wasserstein: sliced W2 vs POT, the reward vs a brute force."""
 import functools
 import itertools
 
@@ -8,7 +8,7 @@ import numpy as np
 import ot
 import pytest
 
-from swil_jax import reward as R
+from swil_jax.rewards import sliced_wasserstein as R
 
 # Jitted once per module, so that loops over cases reuse the compiled code.
 REWARD = jax.jit(R.atom_replacement_reward,

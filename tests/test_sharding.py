@@ -45,7 +45,9 @@ import jax, jax.numpy as jnp, numpy as np
 from jax.sharding import PartitionSpec as P
 sys.path.insert(0, {tests!r})
 from test_train import tiny
-from swil_jax import train as T, rollout, imitation as imitation_lib
+from swil_jax import train as T, rollout
+from swil_jax.learners import offpolicy
+from swil_jax.rewards import registry
 assert len(jax.local_devices()) == {devices}, jax.local_devices()
 assert jax.config.jax_enable_x64 == {x64}
 def out(**kw):
@@ -150,7 +152,7 @@ import re
 cfg = tiny(None, total_steps=456, log_every=100, eval_every=100)
 env = rollout.make_env(cfg.env)
 o, a = rollout.obs_size(env), rollout.action_size(env)
-imit = imitation_lib.make("sac", cfg, o, a)
+imit = registry.make("sac", cfg, o, a)
 layout = sharding.plan(cfg, seeds=8)
 pipe = layout.pipeline(cfg, env, env, imit)
 experts = layout.replicate(T.load_expert(cfg, o, a).transitions)
@@ -212,7 +214,7 @@ cfg = tiny(DEMOS, total_steps=456, log_every=100, eval_every=100, shard_envs=Tru
 env = rollout.make_env(cfg.env)
 o, a = rollout.obs_size(env), rollout.action_size(env)
 expert = T.load_expert(cfg, o, a).transitions
-imit = imitation_lib.make(cfg.algo, cfg, o, a)
+imit = registry.make(cfg.algo, cfg, o, a)
 layout = sharding.plan(cfg, seeds=2)
 assert layout.mode == "envs" and layout.num_devices == 4
 pipe = layout.pipeline(cfg, env, env, imit)
@@ -227,7 +229,7 @@ returns = np.asarray(pipe.evaluate(state, eval_keys))
 
 # Reference: the same 4-shard program on ONE device, the shard axis vmapped with the
 # axis name bound, so pmean / all_gather / axis_index act over the vmapped axis.
-local = T.make_train(cfg, env, env, imit, axis_name="envs", axis_size=4)
+local = offpolicy.make_train(cfg, env, env, imit, axis_name="envs", axis_size=4)
 emu_init = jax.jit(jax.vmap(jax.vmap(local.init, in_axes=(0, None)), in_axes=(None, None),
                             axis_name="envs", axis_size=4))
 emu_chunk = jax.jit(jax.vmap(jax.vmap(local.chunk, in_axes=(0, None)), in_axes=(0, None),
@@ -333,7 +335,8 @@ def test_env_sharded_sac_learns_pendulum():
 # ----------------------------------------------------------------------------- update hooks
 
 HOOKS_BODY = """
-from swil_jax import discriminator, sac as sac_lib
+from swil_jax import sac as sac_lib
+from swil_jax.rewards import projection
 from swil_jax.config import DiscConfig, SACConfig
 from swil_jax.types import Transition
 mesh = sharding.make_mesh("envs")
@@ -343,19 +346,19 @@ rng = np.random.default_rng(0)
 # Discriminator, bce loss, spectral norm, no gradient penalty: a batch mean, so the
 # pmean'd step on 4 x 8 samples is the step on the 32 concatenated samples.
 dcfg = DiscConfig(hidden=(16, 16), num_slices=3, loss="bce", spectral_norm=True)
-nets = discriminator.make_nets(dcfg)
+nets = projection.make_nets(dcfg)
 f64 = lambda tree: jax.tree.map(lambda x: x.astype(jnp.float64) if x.dtype == jnp.float32 else x,
                                 tree)   # flax keeps float32 params even with x64 on
-dstate = f64(discriminator.init(nets, jax.random.key(0), 5))
+dstate = f64(projection.init(nets, jax.random.key(0), 5))
 xp, xe = rng.normal(size=(32, 5)), rng.normal(1.0, 1.0, size=(32, 5))
 def dstep(s, xp, xe, key):
-  return discriminator.update(nets, s, xp, xe, key, dcfg, axis_name="envs")
+  return projection.update(nets, s, xp, xe, key, dcfg, axis_name="envs")
 sm = jax.jit(jax.shard_map(dstep, mesh=mesh, in_specs=(P(), P("envs"), P("envs"), P()),
                            out_specs=(P(), P()), check_vma=False))
 key = jax.random.key(1)
 got, gm = sm(jax.device_put(dstate, rep), jax.device_put(xp, split), jax.device_put(xe, split),
              jax.device_put(key, rep))
-ref, rm = jax.jit(lambda s, a, b, k: discriminator.update(nets, s, a, b, k, dcfg))(dstate, xp, xe, key)
+ref, rm = jax.jit(lambda s, a, b, k: projection.update(nets, s, a, b, k, dcfg))(dstate, xp, xe, key)
 # disc_sw2 is a sorted (not per-sample) statistic: its pmean is the mean of the
 # per-device values, not the concatenated batch's; the loss and GP are batch means.
 del gm["disc_sw2"], rm["disc_sw2"]
@@ -365,7 +368,7 @@ moved = max(float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
             for a, b in zip(jax.tree.leaves(got.variables["params"]),
                             jax.tree.leaves(dstate.variables["params"])))
 # Each device alone (its 8 samples) takes a different step: the pmean matters.
-alone, _ = jax.jit(lambda s, a, b, k: discriminator.update(nets, s, a, b, k, dcfg))(
+alone, _ = jax.jit(lambda s, a, b, k: projection.update(nets, s, a, b, k, dcfg))(
     dstate, xp[:8], xe[:8], key)
 alone_diff = max(float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
                  for a, b in zip(jax.tree.leaves(alone.variables["params"]),

@@ -1,11 +1,11 @@
-"""Tests for swil_jax.spaces: hand-built concatenations for every space."""
+"""Tests for swil_jax.rewards.spaces: hand-built concatenations for every space."""
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from swil_jax import config
-from swil_jax import spaces
+from swil_jax.rewards import spaces
 from swil_jax import types
 
 # Two transitions, O = 2, A = 1.

@@ -12,9 +12,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from swil_jax import discriminator, imitation, reward as R, sac, spaces, swil
+from swil_jax import sac
+from swil_jax.rewards import projection, registry, spaces, swil
+from swil_jax.rewards import sliced_wasserstein as R
 from swil_jax.config import DiscConfig, RewardConfig, SACConfig, TrainConfig
-from swil_jax.imitation import PolicyContext
+from swil_jax.rewards.interface import PolicyContext
 from swil_jax.types import Transition
 from tests.test_reward import np_w2sq, random_case
 
@@ -115,11 +117,11 @@ def test_unknown_rule_raises():
 
 def test_bounded_head_is_tanh_of_the_linear_head():
   x = jax.random.normal(jax.random.key(0), (64, 7)) * 10.0
-  plain = discriminator.make_nets(DiscConfig(num_slices=3))
-  bounded = discriminator.make_nets(DiscConfig(num_slices=3, bounded=True))
-  state = discriminator.init(plain, jax.random.key(1), 7)
-  out = discriminator.apply(bounded, state.variables, x)
-  np.testing.assert_allclose(out, np.tanh(discriminator.apply(plain, state.variables, x)),
+  plain = projection.make_nets(DiscConfig(num_slices=3))
+  bounded = projection.make_nets(DiscConfig(num_slices=3, bounded=True))
+  state = projection.init(plain, jax.random.key(1), 7)
+  out = projection.apply(bounded, state.variables, x)
+  np.testing.assert_allclose(out, np.tanh(projection.apply(plain, state.variables, x)),
                              rtol=1e-6, atol=1e-6)
   assert float(jnp.max(jnp.abs(out))) <= 1.0
 
@@ -130,8 +132,8 @@ def test_bce_orientation_hand_computed():
   lp, le = jnp.array([[2.0]]), jnp.array([[-1.0]])
   paper = 0.5 * ((sp(-1.0) + 1.0) + sp(2.0))            # expert 1, policy 0
   authors = 0.5 * (sp(-1.0) + (sp(2.0) - 2.0))          # expert 0, policy 1
-  np.testing.assert_allclose(discriminator.bce_loss(lp, le), paper, rtol=1e-6)
-  np.testing.assert_allclose(discriminator.bce_loss(lp, le, expert_label=0.0), authors,
+  np.testing.assert_allclose(projection.bce_loss(lp, le), paper, rtol=1e-6)
+  np.testing.assert_allclose(projection.bce_loss(lp, le, expert_label=0.0), authors,
                              rtol=1e-6)
 
 
@@ -140,14 +142,14 @@ def test_authors_orientation_puts_policy_atoms_above_expert():
   policy near +1, expert near -1 (the configuration the right rule's bonus needs)."""
   cfg = DiscConfig(num_slices=1, loss="bce", expert_label=0, bounded=True,
                    learning_rate=1e-2)
-  nets = discriminator.make_nets(cfg)
-  state = discriminator.init(nets, jax.random.key(0), 4)
+  nets = projection.make_nets(cfg)
+  state = projection.init(nets, jax.random.key(0), 4)
   xp = jax.random.normal(jax.random.key(1), (128, 4)) + 2.0
   xe = jax.random.normal(jax.random.key(2), (128, 4)) - 2.0
-  step = jax.jit(lambda s, k: discriminator.update(nets, s, xp, xe, k, cfg)[0])
+  step = jax.jit(lambda s, k: projection.update(nets, s, xp, xe, k, cfg)[0])
   for i in range(100):
     state = step(state, jax.random.key(i))
-  p, e = discriminator.apply(nets, state.variables, xp), discriminator.apply(nets, state.variables, xe)
+  p, e = projection.apply(nets, state.variables, xp), projection.apply(nets, state.variables, xe)
   assert float(jnp.mean(p)) > 0.5 and float(jnp.mean(e)) < -0.5
 
 
@@ -212,7 +214,7 @@ def _transitions(key, b, term_every=0):
 def _swil(**reward_kw):
   cfg = TrainConfig(disc=DiscConfig(num_slices=4, batch_size=32),
                     reward=RewardConfig(num_atoms=32, standardize=False, **reward_kw))
-  imit = imitation.make("swil", cfg, O, A)
+  imit = registry.make("swil", cfg, O, A)
   state = imit.init(jax.random.key(0), _transitions(jax.random.key(1), 32))
   state, _ = imit.update(state, _transitions(jax.random.key(2), 32, 3),
                          _transitions(jax.random.key(3), 32), jax.random.key(4), PolicyContext())
@@ -237,8 +239,8 @@ def test_stored_reward_with_replacement_is_the_online_reward():
   fresh = _transitions(jax.random.key(6), 8)
   new_state, stored = imit.observe(state, fresh, PolicyContext())
   x = swil.features(fresh, "sa")
-  proj = jax.vmap(lambda v: discriminator.apply(
-      discriminator.make_nets(DiscConfig(num_slices=4)), v, x))(state.snapshots)
+  proj = jax.vmap(lambda v: projection.apply(
+      projection.make_nets(DiscConfig(num_slices=4)), v, x))(state.snapshots)
   _, rep = R.cache_replace_atoms(state.cache, proj)
   np.testing.assert_allclose(stored, rep.reward + 0.5, rtol=1e-5)
   assert not np.array_equal(new_state.cache.policy, state.cache.policy)
@@ -271,10 +273,10 @@ def test_absorbing_reward_adds_the_discounted_tail():
   cfg, imit, state = _swil(absorbing=True)
   batch = _transitions(jax.random.key(7), 12, term_every=4)
   got = imit.reward(state, batch, PolicyContext())
-  nets = discriminator.make_nets(cfg.disc)
+  nets = projection.make_nets(cfg.disc)
   x = jnp.concatenate([spaces.with_absorbing_indicator(swil.features(batch, "sa")),
                        spaces.absorbing_features(O, A, "sa")[None]])
-  proj = jax.vmap(lambda v: discriminator.apply(nets, v, x))(state.snapshots)
+  proj = jax.vmap(lambda v: projection.apply(nets, v, x))(state.snapshots)
   r = np.asarray(R.cache_reward(state.cache, proj))
   want = r[:-1] + np.asarray(batch.termination) * (0.99 / 0.01) * r[-1]
   np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
@@ -292,7 +294,7 @@ def test_absorbing_state_is_learned_as_non_expert():
                                     learning_rate=3e-3),
                     reward=RewardConfig(num_atoms=64, standardize=False, absorbing=True,
                                         rule="right", atom_weight="1/n"))
-  imit = imitation.make("swil", cfg, O, A)
+  imit = registry.make("swil", cfg, O, A)
   state = imit.init(jax.random.key(0), _transitions(jax.random.key(1), 64))
   policy = _transitions(jax.random.key(2), 64, term_every=2)
   expert = _transitions(jax.random.key(3), 64)._replace(
@@ -300,9 +302,9 @@ def test_absorbing_state_is_learned_as_non_expert():
   step = jax.jit(lambda s, k: imit.update(s, policy, expert, k, PolicyContext())[0])
   for i in range(40):
     state = step(state, jax.random.key(10 + i))
-  nets = discriminator.make_nets(cfg.disc)
+  nets = projection.make_nets(cfg.disc)
   v = jax.tree.map(lambda x: x[0], state.snapshots)
-  p_abs = float(discriminator.apply(nets, v, spaces.absorbing_features(O, A, "sa")[None])[0, 0])
+  p_abs = float(projection.apply(nets, v, spaces.absorbing_features(O, A, "sa")[None])[0, 0])
   assert p_abs > float(jnp.max(state.cache.policy[0]))   # beyond the policy atoms
   t = _transitions(jax.random.key(4), 4)
   r_live = imit.reward(state, t, PolicyContext())

@@ -4,7 +4,7 @@ hence compiled, once per run: repeated calls with same-shaped inputs reuse the p
 A retrace (a weak type, a Python scalar or a new pytree structure sneaking into the
 carried state or the eval keys) would compile the whole scan again on every call; on
 CPU that is seconds to minutes per chunk. Traces are counted on the Python side: the
-functions `train.make_train` returns are wrapped with counters before `jax.jit` sees them.
+functions `offpolicy.make_train` returns are wrapped with counters before `jax.jit` sees them.
 """
 import collections
 
@@ -12,8 +12,9 @@ import jax
 import numpy as np
 import pytest
 
-from swil_jax import imitation as imitation_lib
-from swil_jax import offpolicy, rollout, train
+from swil_jax import rollout, train
+from swil_jax.learners import offpolicy
+from swil_jax.rewards import registry
 from swil_jax.config import EnvConfig, SACConfig, TrainConfig
 
 # 3 chunks of 32 env steps after a 32-step prefill, an evaluation after each chunk.
@@ -36,12 +37,12 @@ def _counting(p: train.Pipeline, counts: collections.Counter) -> train.Pipeline:
 
 @pytest.fixture
 def counted_make_train(monkeypatch):
-  """train.make_train whose pipelines count their traces into the returned Counter."""
+  """offpolicy.make_train whose pipelines count their traces into the returned Counter."""
   counts = collections.Counter()
   make = offpolicy.make_train
   counted = lambda *a, **k: _counting(make(*a, **k), counts)
-  monkeypatch.setattr(offpolicy, "make_train", counted)   # what train() builds with
-  monkeypatch.setattr(train, "make_train", counted)       # the re-export, used below
+  # What train() builds with: sharding looks offpolicy.make_train up at call time.
+  monkeypatch.setattr(offpolicy, "make_train", counted)
   return counts
 
 
@@ -57,9 +58,9 @@ def test_train_traces_chunk_and_evaluate_once(counted_make_train, seeds):
 def test_compiled_pipeline_reuses_its_programs_for_same_shaped_inputs(counted_make_train):
   env = rollout.make_env(TINY.env)
   o, a = rollout.obs_size(env), rollout.action_size(env)
-  imit = imitation_lib.make(TINY.algo, TINY, o, a)
+  imit = registry.make(TINY.algo, TINY, o, a)
   expert = train.load_expert(TINY, o, a).transitions
-  pipe = train.compile_pipeline(train.make_train(TINY, env, env, imit))
+  pipe = train.compile_pipeline(offpolicy.make_train(TINY, env, env, imit))
   keys, eval_keys = train._seed_keys(0, 2)
   state = pipe.init(keys, expert)
   returns = []

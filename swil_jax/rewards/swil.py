@@ -17,7 +17,7 @@ State flow (Q = RewardConfig.num_cached snapshots, K slices, n atoms):
       buffer stores (the authors' pipeline); otherwise SAC batches are relabelled.
 
 Options (RewardConfig): `rule` (nearest / right neighbour), `atom_weight` (unit / 1/n),
-`absorbing` (DAC's absorbing states, swil_jax/spaces.py: features get an indicator
+`absorbing` (DAC's absorbing states, swil_jax/rewards/spaces.py: features get an indicator
 column; g is trained on each side's mixture of its samples and one absorbing self-loop
 per termination; a terminal step's reward gets the tail gamma/(1-gamma) r_abs). The
 atoms stay those of real transitions: a sample equal to a policy atom has reward 0 by
@@ -31,15 +31,15 @@ import flax
 import jax
 import jax.numpy as jnp
 
-from swil_jax import discriminator, reward as sw, spaces
-from swil_jax import imitation_reward as imitation
-from swil_jax.imitation_reward import PolicyContext
+from swil_jax.rewards import interface, projection, spaces
+from swil_jax.rewards import sliced_wasserstein as sw
+from swil_jax.rewards.interface import PolicyContext
 from swil_jax.types import Transition
 
 
 @flax.struct.dataclass
 class SWILState:
-  disc: discriminator.DiscState
+  disc: projection.DiscState
   snapshots: Any              # g's variables stacked on a leading axis Q, slot = cache slot
   cache: sw.AtomCache         # sorted atoms [Q, K, n] of each snapshot, valid mask, position
   loc: jax.Array              # [Q, K] per-slice shift of each snapshot (0 if not standardized)
@@ -52,10 +52,10 @@ def features(t: Transition, space: str, absorbing: bool = False) -> jax.Array:
   return spaces.with_absorbing_indicator(x) if absorbing else x
 
 
-def make_swil(cfg: Any, obs_size: int, action_size: int) -> imitation.ImitationReward:
+def make_swil(cfg: Any, obs_size: int, action_size: int) -> interface.ImitationReward:
   """SWIL reward for a TrainConfig (uses cfg.disc and cfg.reward)."""
   dcfg, rcfg = cfg.disc, cfg.reward
-  nets = discriminator.make_nets(dcfg)
+  nets = projection.make_nets(dcfg)
   absorbing = rcfg.absorbing
   fsize = spaces.feature_size(obs_size, action_size, rcfg.space) + int(absorbing)
   x_abs = spaces.absorbing_features(obs_size, action_size, rcfg.space) if absorbing else None
@@ -67,7 +67,7 @@ def make_swil(cfg: Any, obs_size: int, action_size: int) -> imitation.ImitationR
 
   def init(key: jax.Array, expert: Transition) -> SWILState:
     del expert
-    disc = discriminator.init(nets, key, fsize)
+    disc = projection.init(nets, key, fsize)
     return SWILState(
         disc=disc,
         snapshots=jax.tree.map(lambda v: jnp.zeros((q,) + v.shape, v.dtype), disc.variables),
@@ -83,10 +83,10 @@ def make_swil(cfg: Any, obs_size: int, action_size: int) -> imitation.ImitationR
       key, k_p, k_e = jax.random.split(key, 3)
       xp_train = spaces.mix_absorbing(xp, policy.termination, x_abs, k_p)
       xe_train = spaces.mix_absorbing(xe, expert.termination, x_abs, k_e)
-    disc, metrics = discriminator.update(nets, state.disc, xp_train[: dcfg.batch_size],
+    disc, metrics = projection.update(nets, state.disc, xp_train[: dcfg.batch_size],
                                          xe_train[: dcfg.batch_size], key, dcfg)
     v = disc.variables
-    pp, pe = discriminator.apply(nets, v, xp[:n]), discriminator.apply(nets, v, xe[:n])
+    pp, pe = projection.apply(nets, v, xp[:n]), projection.apply(nets, v, xe[:n])
     if rcfg.standardize:
       both = jnp.concatenate([pp, pe], axis=0)
       loc, unit = jnp.mean(both, axis=0), jnp.std(both, axis=0) + 1e-6
@@ -103,7 +103,7 @@ def make_swil(cfg: Any, obs_size: int, action_size: int) -> imitation.ImitationR
 
   def project_q(state: SWILState, x: jax.Array) -> jax.Array:
     """[Q, B, K]: features x [B, F] projected by every cached snapshot's net."""
-    proj = jax.vmap(lambda v: discriminator.apply(nets, v, x))(state.snapshots)
+    proj = jax.vmap(lambda v: projection.apply(nets, v, x))(state.snapshots)
     return (proj - state.loc[:, None, :]) / state.scale[:, None, :]
 
   def atom_reward(state: SWILState, x: jax.Array) -> jax.Array:
@@ -126,7 +126,7 @@ def make_swil(cfg: Any, obs_size: int, action_size: int) -> imitation.ImitationR
   def observe(state: SWILState, fresh: Transition, ctx: PolicyContext):
     if not rcfg.replace_atoms:
       if rcfg.relabel:
-        return imitation.no_observe(state, fresh, ctx)
+        return interface.no_observe(state, fresh, ctx)
       return state, reward(state, fresh, ctx)   # stored once, at collection
     cache, rep = sw.cache_replace_atoms(state.cache, project_q(state, featurize(fresh)),
                                         scale=rcfg.scale, **per_atom)
@@ -139,7 +139,7 @@ def make_swil(cfg: Any, obs_size: int, action_size: int) -> imitation.ImitationR
       stored = finish(state, rep.reward, fresh)
     return state.replace(cache=cache), stored
 
-  return imitation.ImitationReward(name="swil", init=init, update=update, observe=observe,
+  return interface.ImitationReward(name="swil", init=init, update=update, observe=observe,
                                    reward=reward, relabel=rcfg.relabel,
                                    update_batch_size=batch)
 

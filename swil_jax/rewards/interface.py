@@ -1,4 +1,4 @@
-"""The interface every imitation reward implements, and the registry of algorithms.
+"""The interface every imitation reward implements.
 
 An imitation reward is four pure functions over its own state pytree:
 
@@ -18,7 +18,8 @@ needs log pi(a|s)). All shapes: expert and batches are `Transition`s with a
 leading batch axis.
 
 The learners know only this interface; each algorithm lives in its own module
-(swil_jax/swil.py, swil_jax/baselines.py) and swil_jax/imitation.py lists them.
+(swil_jax/rewards/swil.py, swil_jax/rewards/baselines.py) and
+swil_jax/rewards/registry.py lists them.
 """
 import dataclasses
 from typing import Any, Callable, NamedTuple, Optional

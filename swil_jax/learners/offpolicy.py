@@ -22,7 +22,7 @@ from swil_jax import replay as replay_lib
 from swil_jax import rollout
 from swil_jax import sac as sac_lib
 from swil_jax.config import TrainConfig
-from swil_jax.imitation_reward import ImitationReward, PolicyContext
+from swil_jax.rewards.interface import ImitationReward, PolicyContext
 from swil_jax.pipeline import (Pipeline, ShardAxis, TrainState, count_nonfinite,
                                make_schedule)
 from swil_jax.types import Transition

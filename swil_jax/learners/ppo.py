@@ -44,7 +44,7 @@ from swil_jax import demos as demos_lib
 from swil_jax import replay as replay_lib
 from swil_jax import rollout
 from swil_jax import sac as sac_lib
-from swil_jax.imitation_reward import ImitationReward, PolicyContext
+from swil_jax.rewards.interface import ImitationReward, PolicyContext
 from swil_jax.pipeline import Pipeline, Schedule, checkpoint_chunks, count_nonfinite
 from swil_jax.types import Metrics, Transition
 

@@ -1,6 +1,6 @@
 """The paper's baselines as `ImitationReward`s: GAIL, GAIL-SN, DAC, AIRL (on SAC) and PWIL.
 
-Registered names (see `imitation.algorithms()`):
+Registered names (see `registry.algorithms()`):
   "gail"     off-policy GAIL: a binary discriminator D = sigmoid(logit) (expert = 1) on
              replay vs demo features, reward -log(1 - D) = softplus(logit).
   "gail-sn"  the same with spectral normalisation of every discriminator layer (one
@@ -29,7 +29,7 @@ s_abs, which loops on itself forever. Every state gets one extra indicator coord
 0 for real states, 1 for s_abs (whose other coordinates, and its action, are 0). So the
 discriminator sees real transitions as [features(s, a, s', term), 0] and the absorbing
 self-loop (s_abs, 0, s_abs) as [features(0, 0, 0, 1), 1]; with `space="sas_absorbing"`
-the `term` column (spaces.py) additionally tells that s' is absorbing. Training: the
+the `term` column (rewards/spaces.py) additionally tells that s' is absorbing. Training: the
 replay buffer and the demos would hold one absorbing self-loop per termination, so each
 batch side's loss is (sum_i bce(x_i) + n_term bce(x_abs)) / (B + n_term), with n_term
 the terminations in that batch (this also reproduces the DAC code's 1/subsampling
@@ -64,8 +64,8 @@ import optax
 
 from swil_jax import optim
 from swil_jax.config import DAC_REWARDS, BaselineConfig
-from swil_jax import discriminator, imitation_reward, spaces
-from swil_jax.imitation_reward import PolicyContext
+from swil_jax.rewards import interface, projection, spaces
+from swil_jax.rewards.interface import PolicyContext
 from swil_jax.types import Metrics, Transition
 
 
@@ -171,8 +171,8 @@ class ShapedDiscriminator(nn.Module):
                update_stats: bool = False) -> tuple[jax.Array, jax.Array, jax.Array]:
     """x [B, F], obs [B, O], next_obs [B, O] -> (g [B], h(s) [B], h(s') [B])."""
     del update_stats
-    g = discriminator.ProjectionNet(tuple(self.hidden), 1, self.activation, name="g")
-    h = discriminator.ProjectionNet(tuple(self.hidden), 1, self.activation, name="h")
+    g = projection.ProjectionNet(tuple(self.hidden), 1, self.activation, name="g")
+    h = projection.ProjectionNet(tuple(self.hidden), 1, self.activation, name="h")
     return g(x)[..., 0], h(obs)[..., 0], h(next_obs)[..., 0]
 
 
@@ -186,15 +186,15 @@ def _apply(module: nn.Module, variables: Any, *args: jax.Array,
 
 
 def _init_state(module: nn.Module, optimizer: optax.GradientTransformation,
-                key: jax.Array, *example: jax.Array) -> discriminator.DiscState:
+                key: jax.Array, *example: jax.Array) -> projection.DiscState:
   variables = flax.core.unfreeze(module.init(key, *example))
-  return discriminator.DiscState(variables=variables,
+  return projection.DiscState(variables=variables,
                                  opt_state=optimizer.init(variables["params"]))
 
 
-def _step(optimizer: optax.GradientTransformation, state: discriminator.DiscState,
+def _step(optimizer: optax.GradientTransformation, state: projection.DiscState,
           loss_fn: Callable[[Any], tuple[jax.Array, tuple[Any, Metrics]]]
-          ) -> tuple[discriminator.DiscState, Metrics]:
+          ) -> tuple[projection.DiscState, Metrics]:
   """One Adam step on loss_fn(params) -> (loss, (new non-param variables, metrics))."""
   params, opt_state, _, (rest, metrics) = optim.gradient_step(
       loss_fn, state.variables["params"], state.opt_state, optimizer)
@@ -237,7 +237,7 @@ def _features(t: Transition, space: str) -> jax.Array:
 
 def make_adversarial(cfg: Any, obs_size: int, action_size: int, *, name: str,
                      spectral_norm: bool, gradient_penalty: float, entropy_coef: float,
-                     absorbing: bool, reward_kind: str) -> imitation_reward.ImitationReward:
+                     absorbing: bool, reward_kind: str) -> interface.ImitationReward:
   """A GAIL-family reward: one-logit discriminator on `cfg.reward.space` features.
 
   Args:
@@ -253,7 +253,7 @@ def make_adversarial(cfg: Any, obs_size: int, action_size: int, *, name: str,
     reward_kind: "softplus" (-log(1 - D)) or "logit" (log D - log(1 - D)).
 
   Returns:
-    The ImitationReward; its state is a `discriminator.DiscState`.
+    The ImitationReward; its state is a `projection.DiscState`.
   """
   if reward_kind not in DAC_REWARDS:
     raise ValueError(f"reward_kind must be one of {', '.join(DAC_REWARDS)}, got {reward_kind!r}")
@@ -263,7 +263,7 @@ def make_adversarial(cfg: Any, obs_size: int, action_size: int, *, name: str,
                      f"got {discount}")
   clip = baseline_config(cfg).reward_clip
   dcfg = dataclasses.replace(cfg.disc, spectral_norm=spectral_norm)
-  nets = discriminator.make_nets(dcfg, num_outputs=1)
+  nets = projection.make_nets(dcfg, num_outputs=1)
   module, optimizer = nets.module, nets.optimizer
   fsize = spaces.feature_size(obs_size, action_size, space) + int(absorbing)
   featurize = ((lambda t: spaces.with_absorbing_indicator(_features(t, space))) if absorbing
@@ -271,12 +271,12 @@ def make_adversarial(cfg: Any, obs_size: int, action_size: int, *, name: str,
   x_abs = spaces.absorbing_features(obs_size, action_size, space) if absorbing else None
   to_reward = gail_reward if reward_kind == "softplus" else (lambda l: l)
 
-  def init(key: jax.Array, expert: Transition) -> discriminator.DiscState:
+  def init(key: jax.Array, expert: Transition) -> projection.DiscState:
     del expert
     return _init_state(module, optimizer, key, jnp.zeros((1, fsize)))
 
-  def update(state: discriminator.DiscState, policy: Transition, expert: Transition,
-             key: jax.Array, ctx: PolicyContext) -> tuple[discriminator.DiscState, Metrics]:
+  def update(state: projection.DiscState, policy: Transition, expert: Transition,
+             key: jax.Array, ctx: PolicyContext) -> tuple[projection.DiscState, Metrics]:
     del ctx
     xp, xe = featurize(policy), featurize(expert)
     b = xp.shape[0]
@@ -297,13 +297,13 @@ def make_adversarial(cfg: Any, obs_size: int, action_size: int, *, name: str,
       gp = jnp.zeros(())
       if gradient_penalty > 0:
         single = lambda x: module.apply(variables, x[None])[0]
-        gp = discriminator.gradient_penalty(single, xp, xe, key)
+        gp = projection.gradient_penalty(single, xp, xe, key)
       return _regularized_disc_loss(variables, bce, lp, le, gp, entropy_coef=entropy_coef,
                                     gp_coef=gradient_penalty)
 
     return _step(optimizer, state, loss_fn)
 
-  def reward(state: discriminator.DiscState, batch: Transition, ctx: PolicyContext
+  def reward(state: projection.DiscState, batch: Transition, ctx: PolicyContext
              ) -> jax.Array:
     del ctx
     x = featurize(batch)
@@ -313,12 +313,12 @@ def make_adversarial(cfg: Any, obs_size: int, action_size: int, *, name: str,
     r = _clip(to_reward(out), clip)
     return spaces.absorbing_tail(r[:-1], r[-1], batch.termination, discount)
 
-  return imitation_reward.ImitationReward(
-      name=name, init=init, update=update, observe=imitation_reward.no_observe, reward=reward,
+  return interface.ImitationReward(
+      name=name, init=init, update=update, observe=interface.no_observe, reward=reward,
       relabel=True, update_batch_size=cfg.disc.batch_size)
 
 
-def make_gail(cfg: Any, obs_size: int, action_size: int) -> imitation_reward.ImitationReward:
+def make_gail(cfg: Any, obs_size: int, action_size: int) -> interface.ImitationReward:
   """Off-policy GAIL: BCE discriminator, reward softplus(logit) = -log(1 - D)."""
   return make_adversarial(cfg, obs_size, action_size, name="gail", spectral_norm=False,
                           gradient_penalty=cfg.disc.gradient_penalty,
@@ -327,7 +327,7 @@ def make_gail(cfg: Any, obs_size: int, action_size: int) -> imitation_reward.Imi
 
 
 def make_gail_sn(cfg: Any, obs_size: int, action_size: int, *, name: str = "gail-sn"
-                 ) -> imitation_reward.ImitationReward:
+                 ) -> interface.ImitationReward:
   """GAIL with a spectrally normalised discriminator (also the reward of "gail-ppo")."""
   return make_adversarial(cfg, obs_size, action_size, name=name, spectral_norm=True,
                           gradient_penalty=cfg.disc.gradient_penalty,
@@ -335,7 +335,7 @@ def make_gail_sn(cfg: Any, obs_size: int, action_size: int, *, name: str = "gail
                           absorbing=False, reward_kind="softplus")
 
 
-def make_dac(cfg: Any, obs_size: int, action_size: int) -> imitation_reward.ImitationReward:
+def make_dac(cfg: Any, obs_size: int, action_size: int) -> interface.ImitationReward:
   """DAC: gradient penalty 10, entropy bonus 1e-3, absorbing states, reward = logit."""
   bcfg = baseline_config(cfg)
   return make_adversarial(cfg, obs_size, action_size, name="dac", spectral_norm=False,
@@ -347,7 +347,7 @@ def make_dac(cfg: Any, obs_size: int, action_size: int) -> imitation_reward.Imit
 # ----------------------------------------------------------------------------- AIRL
 
 
-def make_airl(cfg: Any, obs_size: int, action_size: int) -> imitation_reward.ImitationReward:
+def make_airl(cfg: Any, obs_size: int, action_size: int) -> interface.ImitationReward:
   """AIRL on SAC: logit = g(x) + gamma (1 - term) h(s') - h(s) - log pi(a|s); reward = logit.
 
   g sees `cfg.reward.space` features, h the observation; both are `cfg.disc.hidden`
@@ -370,13 +370,13 @@ def make_airl(cfg: Any, obs_size: int, action_size: int) -> imitation_reward.Imi
                                 t.next_observation)
     return airl_logits(g, h, h_next, t.termination, lp, discount)
 
-  def init(key: jax.Array, expert: Transition) -> discriminator.DiscState:
+  def init(key: jax.Array, expert: Transition) -> projection.DiscState:
     del expert
     return _init_state(module, optimizer, key, jnp.zeros((1, fsize)),
                        jnp.zeros((1, obs_size)), jnp.zeros((1, obs_size)))
 
-  def update(state: discriminator.DiscState, policy: Transition, expert: Transition,
-             key: jax.Array, ctx: PolicyContext) -> tuple[discriminator.DiscState, Metrics]:
+  def update(state: projection.DiscState, policy: Transition, expert: Transition,
+             key: jax.Array, ctx: PolicyContext) -> tuple[projection.DiscState, Metrics]:
     lpi_p, lpi_e = log_pi(ctx, policy), log_pi(ctx, expert)
 
     def loss_fn(params):
@@ -387,19 +387,19 @@ def make_airl(cfg: Any, obs_size: int, action_size: int) -> imitation_reward.Imi
       if gp_coef > 0:   # on g only: h and log pi do not see the interpolated features
         g_single = lambda x: module.apply(variables, x[None], jnp.zeros((1, obs_size)),
                                           jnp.zeros((1, obs_size)))[0]
-        gp = discriminator.gradient_penalty(g_single, _features(policy, space),
+        gp = projection.gradient_penalty(g_single, _features(policy, space),
                                             _features(expert, space), key)
       return _regularized_disc_loss(variables, bce, lp, le, gp, entropy_coef=entropy_coef,
                                     gp_coef=gp_coef)
 
     return _step(optimizer, state, loss_fn)
 
-  def reward(state: discriminator.DiscState, batch: Transition, ctx: PolicyContext
+  def reward(state: projection.DiscState, batch: Transition, ctx: PolicyContext
              ) -> jax.Array:
     return _clip(logits(state.variables, batch, log_pi(ctx, batch)), bcfg.reward_clip)
 
-  return imitation_reward.ImitationReward(
-      name="airl", init=init, update=update, observe=imitation_reward.no_observe, reward=reward,
+  return interface.ImitationReward(
+      name="airl", init=init, update=update, observe=interface.no_observe, reward=reward,
       relabel=True, update_batch_size=cfg.disc.batch_size)
 
 
@@ -472,7 +472,7 @@ def pwil_reward(cost: jax.Array, *, alpha: float, beta: float, horizon: int,
   return alpha * jnp.exp(-beta * horizon / math.sqrt(dim) * cost)
 
 
-def make_pwil(cfg: Any, obs_size: int, action_size: int) -> imitation_reward.ImitationReward:
+def make_pwil(cfg: Any, obs_size: int, action_size: int) -> interface.ImitationReward:
   """PWIL's greedy-coupling reward, per env and on device (module docstring)."""
   space, bcfg = cfg.reward.space, baseline_config(cfg)
   num_envs = cfg.num_envs
@@ -503,7 +503,7 @@ def make_pwil(cfg: Any, obs_size: int, action_size: int) -> imitation_reward.Imi
     weights = jnp.where(done[:, None], horizon, weights).astype(jnp.int32)
     return state.replace(weights=weights), r.astype(fresh.reward.dtype)
 
-  return imitation_reward.ImitationReward(
+  return interface.ImitationReward(
       name="pwil", init=init, update=lambda state, p, e, key, ctx: (state, {}),
       observe=observe, reward=lambda state, batch, ctx: batch.reward, relabel=False,
       update_batch_size=1, uses_updates=False)
@@ -512,9 +512,9 @@ def make_pwil(cfg: Any, obs_size: int, action_size: int) -> imitation_reward.Imi
 # ----------------------------------------------------------------------------- registry
 
 
-def make_bc_reward(cfg: Any, obs_size: int, action_size: int) -> imitation_reward.ImitationReward:
+def make_bc_reward(cfg: Any, obs_size: int, action_size: int) -> interface.ImitationReward:
   """"bc" has no reward; its learner (`bc.make_pipeline`) never calls this one's functions
   but the stored env reward passes through unchanged."""
   del cfg, obs_size, action_size
-  return dataclasses.replace(imitation_reward.make_ground_truth(), name="bc")
+  return dataclasses.replace(interface.make_ground_truth(), name="bc")
 

@@ -30,7 +30,7 @@ from swil_jax.config import BC_LOSSES, BCConfig
 from swil_jax import demos as demos_lib
 from swil_jax import rollout
 from swil_jax import sac as sac_lib
-from swil_jax.imitation_reward import ImitationReward
+from swil_jax.rewards.interface import ImitationReward
 from swil_jax.pipeline import Pipeline, Schedule, checkpoint_chunks, count_nonfinite
 from swil_jax.types import Metrics, Transition
 

@@ -2,16 +2,15 @@
 
 An explicit table of the built-in rewards (no import-time registration): a reward module
 that fails to import raises its own error here. The interface they implement is
-swil_jax/imitation_reward.py (re-exported here); which config fields size each one's
-update batch is `config.UPDATE_BATCH_FIELDS`, whose names must be this table's.
+swil_jax/rewards/interface.py; which config fields size each one's update batch is
+`config.UPDATE_BATCH_FIELDS`, whose names must be this table's.
 To add an algorithm: docs/architecture.md.
 """
 from typing import Any, Callable
 
-from swil_jax import baselines, swil
 from swil_jax import config as config_lib
-from swil_jax.imitation_reward import (  # noqa: F401  (the interface, re-exported)
-    ImitationReward, PolicyContext, make_ground_truth, no_observe)
+from swil_jax.rewards import baselines, swil
+from swil_jax.rewards.interface import ImitationReward, make_ground_truth
 
 # name -> factory(cfg: TrainConfig, obs_size, action_size) -> ImitationReward.
 _FACTORIES: dict[str, Callable[[Any, int, int], ImitationReward]] = {
@@ -26,8 +25,8 @@ _FACTORIES: dict[str, Callable[[Any, int, int], ImitationReward]] = {
     "bc": baselines.make_bc_reward,
 }
 if tuple(sorted(_FACTORIES)) != config_lib.ALGORITHMS:
-  raise ImportError(f"swil_jax.imitation lists {sorted(_FACTORIES)} but config.ALGORITHMS is "
-                    f"{config_lib.ALGORITHMS}: add the algorithm to both")
+  raise ImportError(f"swil_jax.rewards.registry lists {sorted(_FACTORIES)} but "
+                    f"config.ALGORITHMS is {config_lib.ALGORITHMS}: add the algorithm to both")
 
 
 def algorithms() -> tuple[str, ...]:

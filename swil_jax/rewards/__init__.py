@@ -1,0 +1,16 @@
+"""The imitation rewards: the interface, SWIL, the adversarial baselines and PWIL, the registry.
+
+  interface           `ImitationReward` (init / update / observe / reward), `PolicyContext`
+  spaces              the measurable spaces S, SA, SS, SAS (+ DAC's absorbing states)
+  sliced_wasserstein  W2 / sliced W2 / max-sliced, the atom-replacement / transport /
+                      potential rewards and SWIL's atom cache
+  projection          the projection net g = psi o phi (doubles as the GAIL-family
+                      discriminator), its max-SW / BCE losses, SN, GP
+  swil                SWIL as an `ImitationReward`
+  baselines           GAIL, GAIL-SN, DAC, AIRL, PWIL, BC's (empty) reward
+  registry            `--algo` name -> reward factory: `registry.make(name, cfg, O, A)`
+
+Nothing is imported here: a learner imports `rewards.interface` without loading the
+registry and every reward behind it (tests/test_imports.py checks that it never imports
+more). docs/architecture.md has the layers.
+"""
