@@ -18,6 +18,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import jax  # noqa: E402
 
+from swil_jax import cli  # noqa: E402
 from swil_jax import rollout  # noqa: E402
 from swil_jax import train  # noqa: E402
 from swil_jax.learners import offpolicy  # noqa: E402
@@ -57,7 +58,7 @@ def main() -> None:
       flat[k] = json.loads(v)
     except json.JSONDecodeError:
       flat[k] = v
-  merged = train._merge(merged, train._unflatten(flat))
+  merged = train._merge(merged, cli._unflatten(flat))
   cfg = train.config_from_dict(train._merge(merged, {"env": {"name": a.env}}))
   for n in map(int, a.seeds.split(",")):
     s = sizes(cfg, n)

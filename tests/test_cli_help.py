@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from swil_jax import cli
 from swil_jax import config
 from swil_jax import train
 
@@ -30,7 +31,7 @@ def _words(text: str) -> str:
 def _main(capsys, *argv) -> tuple[int, str, str]:
   """In-process CLI: (exit code, stdout, stderr)."""
   try:
-    code = train.main([str(a) for a in argv])
+    code = cli.main([str(a) for a in argv])
   except SystemExit as e:
     code = e.code
   out = capsys.readouterr()
@@ -65,7 +66,7 @@ def test_help_lists_every_flag_with_its_meaning_values_and_default(capsys):
   assert code == 0 and out.startswith("usage: python -m swil_jax.train")
   text = _words(out)
   for doc in config.flag_docs():
-    metavar = train._metavar(doc)
+    metavar = cli._metavar(doc)
     assert f"--{doc.name} {metavar} {_words(doc.help)} (default {doc.default})" in text, doc.name
     if doc.choices is not None:
       assert metavar == "{" + ",".join(map(str, doc.choices)) + "}"
@@ -92,16 +93,16 @@ def test_help_lists_every_flag_with_its_meaning_values_and_default(capsys):
 def test_flag_names_are_the_field_names():
   """The flags are exactly `--` + each dotted field name (underscores kept), plus the short
   --env/--backend and the CLI's own flags."""
-  flags = {s for a in train.build_parser()._actions for s in a.option_strings}
+  flags = {s for a in cli.build_parser()._actions for s in a.option_strings}
   fields = {"--" + leaf.name for leaf in config.leaf_fields(config.TrainConfig())}
   own = {"-h", "--help", "--env", "--backend", "--preset", "--seeds", "--out", "--resume",
          "--config", "--wandb", "--no-progress", "--distributed"}
   assert flags == fields | own
   assert {"--reward.scale", "--sac.alpha_lr", "--env.episode_length", "--num_envs",
           "--reward.form", "--reward.standardize", "--baselines.dac_reward"} <= flags
-  ns = train.build_parser().parse_args(["--sac.alpha_lr", "none", "--disc.hidden", "64,32",
+  ns = cli.build_parser().parse_args(["--sac.alpha_lr", "none", "--disc.hidden", "64,32",
                                         "--reward.standardize", "false", "--env", "reacher"])
-  cfg = train.config_from_args(ns)
+  cfg = cli.config_from_args(ns)
   assert (cfg.sac.alpha_lr, cfg.disc.hidden, cfg.reward.standardize, cfg.env.name) == (
       None, (64, 32), False, "reacher")
 

@@ -1,7 +1,9 @@
 """The package's import graph: no cycles, and nothing imports the host loop (swil_jax.train).
 
 Reads the sources with `ast` (nothing is imported), so lazy imports inside functions count
-as much as the ones at the top of a file. docs/architecture.md describes the layers.
+as much as the ones at the top of a file. The block under a file's top-level
+`if __name__ == "__main__":` runs only when the file is the `__main__` script (`python -m
+swil_jax.train`); its imports belong to the node "<module> as __main__", an entry point.
 """
 import ast
 import pathlib
@@ -9,8 +11,10 @@ import sys
 
 PACKAGE = "swil_jax"
 ROOT = pathlib.Path(__file__).resolve().parent.parent / PACKAGE
-# The only modules allowed to import swil_jax.train (the entry points above it).
+# The only modules allowed to import swil_jax.train (the entry points above it), besides
+# the `if __name__ == "__main__":` blocks.
 TRAIN_IMPORTERS = {f"{PACKAGE}.cli", f"{PACKAGE}.__main__"}
+SCRIPT = " as __main__"   # suffix of a file's `if __name__ == "__main__":` node
 
 
 def _module_name(path: pathlib.Path) -> str:
@@ -33,42 +37,68 @@ def _target(name: str, modules: dict[str, pathlib.Path]) -> str | None:
   return None
 
 
-def _imports(module: str, path: pathlib.Path, modules: dict[str, pathlib.Path]
-             ) -> dict[str, int]:
-  """{imported package module: first line} of every import in the file, at any depth."""
-  is_package = path.name == "__init__.py"
-  out: dict[str, int] = {}
+def _is_main_guard(node: ast.stmt) -> bool:
+  """`if __name__ == "__main__":` (either operand order)."""
+  if not (isinstance(node, ast.If) and isinstance(node.test, ast.Compare)
+          and len(node.test.ops) == 1 and isinstance(node.test.ops[0], ast.Eq)):
+    return False
+  sides = [node.test.left, *node.test.comparators]
+  return ({type(x) for x in sides} == {ast.Name, ast.Constant}
+          and {getattr(x, "id", None) for x in sides} >= {"__name__"}
+          and {getattr(x, "value", None) for x in sides} >= {"__main__"})
 
-  def add(name: str | None, line: int):
+
+def _imports(module: str, path: pathlib.Path, modules: dict[str, pathlib.Path]
+             ) -> tuple[dict[str, int], dict[str, int]]:
+  """{imported package module: first line} of every import in the file, at any depth: of
+  the module, and of its top-level `if __name__ == "__main__":` blocks."""
+  is_package = path.name == "__init__.py"
+  tree = ast.parse(path.read_text(), str(path))
+  out: dict[str, int] = {}
+  script: dict[str, int] = {}
+
+  def add(into: dict[str, int], name: str | None, line: int):
     target = _target(name, modules) if name else None
     if target is not None and target != module:
-      out.setdefault(target, line)
+      into.setdefault(target, line)
 
-  for node in ast.walk(ast.parse(path.read_text(), str(path))):
-    if isinstance(node, ast.Import):
-      for alias in node.names:
-        add(alias.name, node.lineno)
-    elif isinstance(node, ast.ImportFrom):
-      if node.level:   # relative: from . import x / from .x import y
-        base = module if is_package else module.rpartition(".")[0]
-        for _ in range(node.level - 1):
-          base = base.rpartition(".")[0]
-        source = f"{base}.{node.module}" if node.module else base
-      else:
-        source = node.module or ""
-      for alias in node.names:   # `from pkg import submodule` imports the submodule
-        full = f"{source}.{alias.name}"
-        add(full if full in modules else source, node.lineno)
-    elif (isinstance(node, ast.Call) and getattr(node.func, "attr", getattr(node.func, "id", ""))
-          == "import_module" and node.args and isinstance(node.args[0], ast.Constant)
-          and isinstance(node.args[0].value, str)):
-      add(node.args[0].value, node.lineno)
-  return out
+  def scan(into: dict[str, int], root: ast.AST):
+    for node in ast.walk(root):
+      if isinstance(node, ast.Import):
+        for alias in node.names:
+          add(into, alias.name, node.lineno)
+      elif isinstance(node, ast.ImportFrom):
+        if node.level:   # relative: from . import x / from .x import y
+          base = module if is_package else module.rpartition(".")[0]
+          for _ in range(node.level - 1):
+            base = base.rpartition(".")[0]
+          source = f"{base}.{node.module}" if node.module else base
+        else:
+          source = node.module or ""
+        for alias in node.names:   # `from pkg import submodule` imports the submodule
+          full = f"{source}.{alias.name}"
+          add(into, full if full in modules else source, node.lineno)
+      elif (isinstance(node, ast.Call)
+            and getattr(node.func, "attr", getattr(node.func, "id", "")) == "import_module"
+            and node.args and isinstance(node.args[0], ast.Constant)
+            and isinstance(node.args[0].value, str)):
+        add(into, node.args[0].value, node.lineno)
+
+  for stmt in tree.body:
+    scan(script if _is_main_guard(stmt) else out, stmt)
+  return out, script
 
 
 def import_graph() -> dict[str, dict[str, int]]:
+  """{module: {imported module: line}}, plus a node "<module> as __main__" for each file
+  whose `if __name__ == "__main__":` block imports package modules."""
   modules = _modules()
-  return {m: _imports(m, p, modules) for m, p in modules.items()}
+  graph: dict[str, dict[str, int]] = {}
+  for m, p in modules.items():
+    graph[m], script = _imports(m, p, modules)
+    if script:
+      graph[m + SCRIPT] = script
+  return graph
 
 
 def find_cycle(graph: dict[str, dict[str, int]]) -> list[str] | None:
@@ -107,7 +137,8 @@ def test_the_graph_sees_lazy_and_relative_imports(tmp_path, monkeypatch):
   pkg = tmp_path / PACKAGE
   (pkg / "sub").mkdir(parents=True)
   (pkg / "__init__.py").write_text("")
-  (pkg / "a.py").write_text("def f():\n  from swil_jax import b\n")
+  (pkg / "a.py").write_text("def f():\n  from swil_jax import b\n"
+                            "if __name__ == '__main__':\n  import swil_jax.sub.d\n")
   (pkg / "b.py").write_text("import swil_jax.sub.c as c\n")
   (pkg / "sub" / "__init__.py").write_text("")
   (pkg / "sub" / "c.py").write_text("from ..a import f\nfrom . import d\n")
@@ -115,6 +146,8 @@ def test_the_graph_sees_lazy_and_relative_imports(tmp_path, monkeypatch):
   monkeypatch.setattr(sys.modules[__name__], "ROOT", pkg)
   graph = import_graph()
   assert set(graph["swil_jax.a"]) == {"swil_jax.b"}
+  assert set(graph["swil_jax.a" + SCRIPT]) == {"swil_jax.sub.d"}   # the script's, not a's
+  assert "swil_jax.b" + SCRIPT not in graph
   assert set(graph["swil_jax.b"]) == {"swil_jax.sub.c"}
   assert set(graph["swil_jax.sub.c"]) == {"swil_jax.a", "swil_jax.sub.d"}
   assert find_cycle(graph) == ["swil_jax.a", "swil_jax.b", "swil_jax.sub.c", "swil_jax.a"]
@@ -131,11 +164,12 @@ def test_only_the_entry_points_import_train():
   graph = import_graph()
   train = f"{PACKAGE}.train"
   importers = {m: lines[train] for m, lines in graph.items()
-               if train in lines and m not in TRAIN_IMPORTERS}
+               if train in lines and m not in TRAIN_IMPORTERS and not m.endswith(SCRIPT)}
   assert not importers, (f"{train} is the host loop at the top; only {sorted(TRAIN_IMPORTERS)} "
                          f"may import it, but these do: "
                          + ", ".join(f"{m} (line {n})" for m, n in sorted(importers.items())))
-
+  # `python -m swil_jax.train` runs the CLI from train.py's __main__ block.
+  assert f"{PACKAGE}.cli" in graph.get(train + SCRIPT, {}), "train.py's __main__ must call cli"
 
 
 def test_ruff_is_clean():

@@ -126,7 +126,7 @@ NUM_CHUNKS = 2
 _GATED = """
 import os, sys
 import jax.stages
-from swil_jax import train
+from swil_jax import cli
 call, n, gate = jax.stages.Compiled.__call__, [0], int(os.environ["GATE_AT"])
 def gated(self, *args, **kwargs):
   n[0] += 1
@@ -135,7 +135,7 @@ def gated(self, *args, **kwargs):
     sys.stdin.readline()
   return call(self, *args, **kwargs)
 jax.stages.Compiled.__call__ = gated
-sys.exit(train.main(sys.argv[1:]))
+sys.exit(cli.main(sys.argv[1:]))
 """
 
 

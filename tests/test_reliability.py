@@ -290,14 +290,14 @@ def cli(tmp_path_factory):
 _MARKED = """
 import sys
 import jax.stages
-from swil_jax import train
+from swil_jax import cli
 call, n = jax.stages.Compiled.__call__, [0]
 def marked(self, *args, **kwargs):
   n[0] += 1
   print(f"chunk {n[0]} starting", flush=True)
   return call(self, *args, **kwargs)
 jax.stages.Compiled.__call__ = marked
-sys.exit(train.main(sys.argv[1:]))
+sys.exit(cli.main(sys.argv[1:]))
 """
 
 
@@ -482,6 +482,7 @@ def test_divergence_stops_at_the_first_bad_chunk_and_keeps_good_checkpoints(cli,
 
 # ============================================================================ part 3: bad input
 
+from swil_jax import cli as cli_lib  # noqa: E402  (`cli` is the fixture above)
 from swil_jax import demos as demos_lib  # noqa: E402
 from swil_jax import train  # noqa: E402
 
@@ -538,7 +539,7 @@ def test_config_from_dict_rejects_unknown_keys_and_bad_shapes(d, message):
 def _main(capsys, *argv) -> tuple[int, str]:
   """In-process CLI (no compile happens before these errors): (exit code, stderr)."""
   try:
-    code = train.main([str(a) for a in argv])
+    code = cli_lib.main([str(a) for a in argv])
   except SystemExit as e:
     code = e.code
   return code, capsys.readouterr().err

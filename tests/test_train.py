@@ -125,8 +125,8 @@ def test_cli_rejects_bad_values_before_compiling(args, message):
 def test_compile_log_that_the_cli_checks_above_read_is_visible():
   """Positive control for `not compiled`: after the CLI's own setup (main() on bad input,
   whatever it filters), a compilation still prints its "Compiling ..." line."""
-  code = ("import jax.numpy as jnp\nfrom swil_jax import train\n"
-          "try:\n  train.main(['--num_envs', '0'])\nexcept SystemExit:\n  pass\n"
+  code = ("import jax.numpy as jnp\nfrom swil_jax import cli\n"
+          "try:\n  cli.main(['--num_envs', '0'])\nexcept SystemExit:\n  pass\n"
           "print(jnp.ones(3) + 1)\n")
   p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600,
                      env={"JAX_PLATFORMS": "cpu", "PATH": "", "JAX_LOG_COMPILES": "1"})

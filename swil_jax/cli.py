@@ -1,0 +1,198 @@
+"""The command line: `python -m swil_jax.train` (or `python -m swil_jax.cli`).
+
+`build_parser` makes one flag per config field (`--section.field VALUE`, documented by
+`config.flag_docs`, the fields' metadata) plus the run flags (--seeds, --out, --resume,
+...); `config_from_args` merges defaults < env preset < --preset < --config < flags;
+`main` turns every config, demo and checkpoint error into one line `error: ...` (exit 2)
+and calls `train.train` (exit codes: docs/cluster.md). docs/architecture.md, "The CLI".
+"""
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+from typing import Any, Optional, Sequence
+
+from swil_jax import config as config_lib
+from swil_jax import preempt
+from swil_jax import sharding
+from swil_jax import train as train_lib
+from swil_jax.config import PRESETS, ConfigError, TrainConfig, config_from_dict
+from swil_jax.config import merge as _merge
+
+
+class _HelpFormatter(argparse.HelpFormatter):
+  """Wraps help text between words only: "gail-ppo", "1/n" and "--env.name" stay whole."""
+
+  def _split_lines(self, text: str, width: int) -> list[str]:
+    import textwrap
+    return textwrap.wrap(" ".join(text.split()), width, break_on_hyphens=False,
+                         break_long_words=False)
+
+
+class _Parser(argparse.ArgumentParser):
+  """An argparse error is one line, like every other CLI error ("error: ...", exit 2),
+  instead of a usage that names every flag."""
+
+  def error(self, message: str):
+    self.exit(2, f"error: {message} (see {self.prog} --help)\n")
+
+
+def _metavar(doc: config_lib.FlagDoc) -> str:
+  """The allowed values of a config flag, as `--help` shows them after its name."""
+  if doc.choices is not None:
+    return "{" + ",".join(map(str, doc.choices)) + "}"
+  base, _, optional = doc.kind.partition("|")
+  shown = {"bool": "{true,false}", "ints": "INT,INT,..."}.get(base, base.upper())
+  return shown + ("|none" if optional else "")
+
+
+def _add_flags(parser: argparse.ArgumentParser) -> None:
+  """One flag per config field (`--section.field`), documented by config.flag_docs (the
+  fields' metadata); a flag is in the namespace only when given (presets stay underneath)."""
+  groups: dict[str, Any] = {}
+  default = TrainConfig()
+  sections = {f.name: type(getattr(default, f.name)) for f in dataclasses.fields(default)}
+  for doc in config_lib.flag_docs():
+    section = doc.name.split(".")[0] if "." in doc.name else ""
+    if section not in groups:
+      cls = sections.get(section, TrainConfig)
+      title = f"{section}.* ({cls.__name__})" if section else "run (TrainConfig)"
+      groups[section] = parser.add_argument_group(
+          title, (cls.__doc__ or "").strip().split("\n")[0])
+    # argparse %-formats help strings ("seeds % devices").
+    text = f"{doc.help} (default {doc.default})".replace("%", "%%")
+    groups[section].add_argument("--" + doc.name, dest=doc.name, default=argparse.SUPPRESS,
+                                 metavar=_metavar(doc), help=text)
+
+
+def _unflatten(flat: dict[str, Any]) -> dict[str, Any]:
+  out: dict[str, Any] = {}
+  for k, v in flat.items():
+    parts = k.split(".")
+    d = out
+    for p in parts[:-1]:
+      d = d.setdefault(p, {})
+    d[parts[-1]] = v
+  return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+  p = _Parser(
+      prog="python -m swil_jax.train", usage="%(prog)s [-h] [--FLAG VALUE ...]",
+      formatter_class=_HelpFormatter,
+      description="Train SWIL (or a baseline) on a Brax env; every config field is a flag "
+                  "(--section.field VALUE; tuples comma-separated; booleans true/false). "
+                  "Precedence: defaults < env preset (--env) < --preset < --config < flags; "
+                  "the defaults shown are the dataclasses' (swil_jax/config.py), which the "
+                  "env preset and --preset change in part.")
+  for doc in config_lib.flag_docs():   # short flags: --env, --backend
+    if doc.alias:
+      p.add_argument("--" + doc.alias, dest=doc.name, default=argparse.SUPPRESS,
+                     metavar=_metavar(doc), help=f"same as --{doc.name} (default {doc.default})")
+  p.add_argument("--preset", default=None, metavar="{" + ",".join(PRESETS) + "}",
+                 help="named overrides applied after the env preset (swil_jax/config.py: "
+                      "PRESETS)")
+  p.add_argument("--seeds", type=int, default=1, metavar="N",
+                 help="number of seeds vmapped in one program")
+  p.add_argument("--out", default=None, metavar="DIR", help="run directory")
+  p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
+  p.add_argument("--config", default=None, metavar="FILE",
+                 help="JSON file with (nested) config overrides")
+  p.add_argument("--wandb", action="store_true", help="also log to Weights & Biases (if installed)")
+  p.add_argument("--no-progress", action="store_true", help="no progress bar")
+  p.add_argument("--distributed", action="store_true",
+                 help="multi-process run: jax.distributed.initialize() (auto-detects SLURM/OMPI; "
+                      "also done when JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES, JAX_PROCESS_ID "
+                      "are set); see docs/multihost.md")
+  _add_flags(p)
+  return p
+
+
+def config_from_args(ns: argparse.Namespace) -> TrainConfig:
+  flat = {k: v for k, v in vars(ns).items()
+          if k not in ("preset", "seeds", "out", "resume", "config", "wandb", "no_progress",
+                       "distributed")}
+  explicit = _unflatten(flat)
+  env_name = explicit.get("env", {}).get("name", TrainConfig().env.name)
+  merged = PRESETS.get(env_name, {})
+  if ns.preset is not None:
+    if ns.preset not in PRESETS:
+      raise ConfigError(f"unknown preset {ns.preset!r}; valid: {', '.join(PRESETS)}")
+    merged = _merge(merged, PRESETS[ns.preset])
+  if ns.config:
+    try:
+      with open(ns.config) as f:
+        merged = _merge(merged, json.load(f))
+    except (OSError, json.JSONDecodeError) as e:
+      raise ConfigError(f"cannot read --config {ns.config}: {e}")
+  return config_from_dict(_merge(merged, explicit))
+
+
+# Flags that are not config fields (config flags are only in the namespace when given).
+_CLI_ONLY = ("preset", "seeds", "out", "resume", "config", "wandb", "no_progress", "distributed")
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+  parser = build_parser()
+  ns = parser.parse_args(argv)
+  try:
+    sharding.maybe_initialize_distributed(force=ns.distributed)
+  except (ValueError, RuntimeError) as e:
+    parser.exit(2, f"error: {e}\n")
+  try:
+    if ns.resume:
+      if not ns.out:
+        raise ConfigError("--resume needs --out (the run directory to continue)")
+      argv_list = list(sys.argv[1:] if argv is None else argv)
+      extra = [k for k in vars(ns) if k not in _CLI_ONLY]
+      extra += [k for k in ("preset", "config") if getattr(ns, k) is not None]
+      extra += ["seeds"] if any(a.split("=")[0] == "--seeds" for a in argv_list) else []
+      if extra:
+        raise ConfigError(f"--resume continues {ns.out} with its stored config.json; drop "
+                          f"{', '.join('--' + k for k in extra)}")
+      cfg_path = Path(ns.out) / "config.json"
+      if not cfg_path.exists():
+        raise ConfigError(f"--resume: {cfg_path} does not exist (nothing to resume)")
+      try:
+        stored = json.loads(cfg_path.read_text())
+        cfg, seeds = config_from_dict(stored["config"]), int(stored["seeds"])
+      except (OSError, ValueError, KeyError, TypeError) as e:
+        if isinstance(e, ConfigError):
+          raise
+        raise ConfigError(f"--resume: cannot read {cfg_path}: {type(e).__name__}: {e}")
+    else:
+      cfg = config_from_args(ns)
+      seeds = ns.seeds
+  except ConfigError as e:   # train() validates the config (a ConfigError exits 2 below)
+    parser.exit(2, f"error: {e}\n")
+  from swil_jax.checkpoint import CheckpointError, DiskFull
+  from swil_jax.demos import DemoError
+  from swil_jax.runlog import resume_command
+  try:
+    result = train_lib.train(cfg, seeds=seeds, out_dir=ns.out, resume=ns.resume,
+                             progress=not ns.no_progress, wandb=ns.wandb)
+  except (ConfigError, FileExistsError, DemoError, CheckpointError) as e:
+    parser.exit(2, f"error: {e}\n")
+  except train_lib.TrainingDiverged as e:
+    print(f"error: {e}", file=sys.stderr)
+    return 3
+  except DiskFull as e:   # exit codes: docs/cluster.md
+    started = ns.out and (Path(ns.out) / "config.json").exists()
+    # One write, on a line of its own: orbax's threads may still print tracebacks.
+    sys.stderr.write(f"\nerror: {e}\nfree space, then " + (
+        f"continue with: {resume_command(ns.out)}\n" if started else
+        "run the same command again\n"))
+    return 4
+  except preempt.TrainingStopped as e:
+    sys.stderr.write(f"\n{e}\n")
+    return e.exit_code
+  summary = {"eval_return_mean_per_seed": result.eval_returns.mean(axis=1).tolist()}
+  if result.normalized_return is not None:
+    summary["normalized_return_per_seed"] = result.normalized_return.tolist()
+  print(json.dumps(summary))
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())
