@@ -1,4 +1,5 @@
-"""The package's import graph: no cycles, and nothing imports the host loop (swil_jax.train).
+"""The package's import graph: no cycles, the layers of docs/architecture.md, nothing but
+the entry points importing the host loop (swil_jax.train).
 
 Reads the sources with `ast` (nothing is imported), so lazy imports inside functions count
 as much as the ones at the top of a file. The block under a file's top-level
@@ -15,6 +16,42 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent / PACKAGE
 # the `if __name__ == "__main__":` blocks.
 TRAIN_IMPORTERS = {f"{PACKAGE}.cli", f"{PACKAGE}.__main__"}
 SCRIPT = " as __main__"   # suffix of a file's `if __name__ == "__main__":` node
+
+# docs/architecture.md's layer table, in its order (records first): a module imports only
+# modules of its own layer or of an earlier one. Every module of the package is in exactly
+# one layer (a new module must be placed here, and in the docs' table).
+LAYERS: list[tuple[str, tuple[str, ...]]] = [
+    ("records", ("", "types", "config", "fileio", "optim", "thirdparty_noise")),
+    ("pure stages", ("replay", "sac", "demos", "rollout", "probe", "scripted")),
+    ("contracts", ("pipeline",)),
+    ("reward stages", ("rewards", "rewards.interface", "rewards.spaces",
+                       "rewards.sliced_wasserstein", "rewards.projection")),
+    ("rewards", ("rewards.swil", "rewards.baselines")),
+    ("reward registry", ("rewards.registry",)),
+    ("learners", ("learners", "learners.offpolicy", "learners.ppo", "learners.bc")),
+    ("placement", ("sharding",)),
+    ("host I/O", ("checkpoint", "runlog", "runlock", "preempt", "policy", "plot", "render",
+                  "importers", "brax_compat")),
+    ("top", ("train",)),
+    ("entry points", ("cli",)),
+]
+# A learner imports from rewards/ only the interface (never the registry or a reward),
+# directly or through anything it imports.
+LEARNERS, REWARDS = f"{PACKAGE}.learners", f"{PACKAGE}.rewards"
+LEARNER_MAY_REACH = {REWARDS, f"{REWARDS}.interface"}
+
+
+def _full(name: str) -> str:
+  return f"{PACKAGE}.{name}" if name else PACKAGE
+
+
+def _layer_of() -> dict[str, int]:
+  out: dict[str, int] = {}
+  for i, (_, names) in enumerate(LAYERS):
+    for n in names:
+      assert _full(n) not in out, f"{_full(n)} is in two layers"
+      out[_full(n)] = i
+  return out
 
 
 def _module_name(path: pathlib.Path) -> str:
@@ -101,6 +138,20 @@ def import_graph() -> dict[str, dict[str, int]]:
   return graph
 
 
+def _reachable(graph: dict[str, dict[str, int]], start: str) -> set[str]:
+  """Every module that importing `start` loads: its imports, theirs, and the packages
+  (`__init__.py`) above each of them."""
+  seen: set[str] = set()
+  todo = [start]
+  while todo:
+    m = todo.pop()
+    for n in list(graph.get(m, {})) + [m.rpartition(".")[0]] * ("." in m):
+      if n not in seen:
+        seen.add(n)
+        todo.append(n)
+  return seen - {start}
+
+
 def find_cycle(graph: dict[str, dict[str, int]]) -> list[str] | None:
   """One cycle [a, b, ..., a] of the directed graph, or None."""
   state: dict[str, int] = {}   # 1: on the DFS stack, 2: finished
@@ -151,6 +202,9 @@ def test_the_graph_sees_lazy_and_relative_imports(tmp_path, monkeypatch):
   assert set(graph["swil_jax.b"]) == {"swil_jax.sub.c"}
   assert set(graph["swil_jax.sub.c"]) == {"swil_jax.a", "swil_jax.sub.d"}
   assert find_cycle(graph) == ["swil_jax.a", "swil_jax.b", "swil_jax.sub.c", "swil_jax.a"]
+  assert _reachable(graph, "swil_jax.sub.d") == {"swil_jax.sub", "swil_jax"}
+  assert _reachable(graph, "swil_jax.b") == {   # a's __main__ block is not part of a
+      "swil_jax", "swil_jax.a", "swil_jax.sub", "swil_jax.sub.c", "swil_jax.sub.d"}
 
 
 def test_no_import_cycles():
@@ -170,6 +224,37 @@ def test_only_the_entry_points_import_train():
                          + ", ".join(f"{m} (line {n})" for m, n in sorted(importers.items())))
   # `python -m swil_jax.train` runs the CLI from train.py's __main__ block.
   assert f"{PACKAGE}.cli" in graph.get(train + SCRIPT, {}), "train.py's __main__ must call cli"
+
+
+def test_every_module_is_in_one_layer():
+  layer = _layer_of()
+  modules = set(_modules())
+  assert not modules - layer.keys(), (f"modules in no layer of LAYERS (add them here and to "
+                                      f"docs/architecture.md): {sorted(modules - layer.keys())}")
+  missing = sorted(layer.keys() - modules)
+  assert not missing, f"LAYERS names modules that do not exist: {missing}"
+
+
+def test_imports_go_only_to_the_same_or_an_earlier_layer():
+  layer = _layer_of()
+  graph = import_graph()
+  late = [f"{m} ({LAYERS[layer[m]][0]}) imports {n} ({LAYERS[layer[n]][0]}, line {line})"
+          for m, lines in sorted(graph.items()) if not m.endswith(SCRIPT)
+          for n, line in sorted(lines.items()) if layer[n] > layer[m]]
+  assert not late, ("imports of a later layer (LAYERS, docs/architecture.md's table):\n  "
+                    + "\n  ".join(late))
+
+
+def test_learners_reach_only_the_reward_interface():
+  graph = import_graph()
+  learners = [m for m in graph if m.startswith(LEARNERS + ".") and not m.endswith(SCRIPT)]
+  assert {f"{LEARNERS}.offpolicy", f"{LEARNERS}.ppo", f"{LEARNERS}.bc"} <= set(learners)
+  bad = {m: sorted(n for n in _reachable(graph, m)
+                   if (n == REWARDS or n.startswith(REWARDS + ".")) and n not in LEARNER_MAY_REACH)
+         for m in learners}
+  bad = {m: v for m, v in bad.items() if v}
+  assert not bad, (f"a learner imports rewards only through {sorted(LEARNER_MAY_REACH)} (the "
+                   f"reward comes in as an argument; train.py calls the registry): {bad}")
 
 
 def test_ruff_is_clean():
