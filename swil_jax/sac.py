@@ -235,12 +235,25 @@ def normalize(normalizer: Normalizer, obs: jax.Array) -> jax.Array:
   return jnp.where(normalizer.count > 0, scaled, obs)
 
 
-def _log_prob_pre_tanh(mean: jax.Array, log_std: jax.Array, u: jax.Array
-                       ) -> jax.Array:
-  """log density of a = tanh(u), u ~ N(mean, exp(log_std)^2); sums over A."""
+def tanh_gaussian_log_prob(mean: jax.Array, log_std: jax.Array, pre_tanh: jax.Array
+                           ) -> jax.Array:
+  """log density of a = tanh(u) at the Gaussian sample u, summed over the last axis.
+
+  log N(u; mean, exp(log_std)^2) - sum log(1 - tanh(u)^2), with log(1 - tanh(u)^2) =
+  2 (log 2 - u - softplus(-2 u)) (stable for large |u|). Evaluating at u, not at
+  atanh(a), stays exact where tanh saturates in float32 (SAC's samples, PPO's ratios).
+
+  Args:
+    mean: [..., A] Gaussian mean.
+    log_std: [..., A] Gaussian log std.
+    pre_tanh: [..., A] u.
+
+  Returns:
+    [...] log pi(a|s).
+  """
+  u = pre_tanh
   gaussian = -0.5 * jnp.square((u - mean) / jnp.exp(log_std)) - log_std \
       - 0.5 * jnp.log(2.0 * jnp.pi)
-  # log(1 - tanh(u)^2) = 2 * (log 2 - u - softplus(-2u)), stable for large |u|.
   log_det = 2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u))
   return jnp.sum(gaussian - log_det, axis=-1)
 
@@ -250,7 +263,7 @@ def _sample(nets: SACNetworks, policy_params: Params, obs: jax.Array,
   """Reparameterized action [..., A] and its log prob [...] (obs normalized)."""
   mean, log_std = nets.policy.apply(policy_params, obs)
   u = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape, mean.dtype)
-  return jnp.tanh(u), _log_prob_pre_tanh(mean, log_std, u)
+  return jnp.tanh(u), tanh_gaussian_log_prob(mean, log_std, u)
 
 
 def sample_and_log_prob(nets: SACNetworks, state: SACState, obs: jax.Array,
@@ -287,7 +300,7 @@ def policy_log_prob(nets: SACNetworks, state: SACState, obs: jax.Array,
   mean, log_std = nets.policy.apply(state.policy_params,
                                     normalize(state.normalizer, obs))
   u = jnp.arctanh(jnp.clip(action, -1.0 + ACTION_EPS, 1.0 - ACTION_EPS))
-  return _log_prob_pre_tanh(mean, log_std, u)
+  return tanh_gaussian_log_prob(mean, log_std, u)
 
 
 def act(nets: SACNetworks, state: SACState, obs: jax.Array,

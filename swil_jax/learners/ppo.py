@@ -44,6 +44,7 @@ from swil_jax import demos as demos_lib
 from swil_jax import replay as replay_lib
 from swil_jax import rollout
 from swil_jax import sac as sac_lib
+from swil_jax.sac import tanh_gaussian_log_prob
 from swil_jax.rewards.interface import ImitationReward, PolicyContext
 from swil_jax.pipeline import Pipeline, Schedule, checkpoint_chunks, count_nonfinite
 from swil_jax.types import Metrics, Transition
@@ -127,26 +128,6 @@ def clipped_surrogate(log_prob: jax.Array, old_log_prob: jax.Array, advantages: 
                                jnp.clip(ratio, 1.0 - clip_eps, 1.0 + clip_eps) * advantages))
 
 
-def tanh_gaussian_log_prob(mean: jax.Array, log_std: jax.Array, pre_tanh: jax.Array
-                          ) -> jax.Array:
-  """log density of a = tanh(u) at the Gaussian sample u, summed over the last axis.
-
-  log N(u; mean, exp(log_std)^2) - sum log(1 - tanh(u)^2), with log(1 - tanh(u)^2) =
-  2 (log 2 - u - softplus(-2 u)) (stable for large |u|). Evaluating at the stored u,
-  not at atanh(a), keeps PPO's ratios exact where tanh saturates in float32.
-
-  Args:
-    mean: [..., A] Gaussian mean.
-    log_std: [..., A] Gaussian log std.
-    pre_tanh: [..., A] u.
-
-  Returns:
-    [...] log pi(a|s).
-  """
-  z = (pre_tanh - mean) * jnp.exp(-log_std)
-  gaussian = -0.5 * z ** 2 - log_std - 0.5 * math.log(2.0 * math.pi)
-  log_det = 2.0 * (math.log(2.0) - pre_tanh - jax.nn.softplus(-2.0 * pre_tanh))
-  return jnp.sum(gaussian - log_det, axis=-1)
 
 
 def gaussian_entropy(log_std: jax.Array) -> jax.Array:
