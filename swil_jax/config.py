@@ -16,7 +16,7 @@ import dataclasses
 import math
 import types as _types
 import typing
-from typing import Any, NamedTuple, Optional
+from typing import Any, NamedTuple, Optional, Sequence
 
 ENV_NAMES = ("ant", "halfcheetah", "hopper", "humanoid", "walker2d",
              "inverted_pendulum", "inverted_double_pendulum", "reacher",
@@ -430,6 +430,57 @@ def update_batch_formula(algo: str) -> str:
   return fields[0] if len(fields) == 1 else f"max({', '.join(fields)})"
 
 
+def _positive_ints(section: str, obj: Any, names: Sequence[str]) -> None:
+  for name in names:
+    v = getattr(obj, name)
+    if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+      raise ConfigError(f"{section}.{name} must be a positive integer, got {v!r}")
+
+
+def _numbers(section: str, obj: Any, names: Sequence[str], *, low: float, strict: bool,
+             what: str) -> None:
+  for name in names:
+    v = getattr(obj, name)
+    if not (math.isfinite(v) and (v > low if strict else v >= low)):
+      raise ConfigError(f"{section}.{name} must be {what}, got {v!r}")
+
+
+def check_ppo(p: "PPOConfig") -> None:
+  """The ppo section's numbers (ConfigError naming the field); part of `validate`."""
+  _positive_ints("ppo", p, ("unroll_length", "num_minibatches", "num_epochs"))
+  for name in ("discount", "gae_lambda"):
+    v = getattr(p, name)
+    if not 0.0 <= v <= 1.0:
+      raise ConfigError(f"ppo.{name} must be in [0, 1], got {v!r}")
+  _numbers("ppo", p, ("clip_eps", "learning_rate", "max_grad_norm"), low=0.0, strict=True,
+           what="a positive number")
+  _numbers("ppo", p, ("entropy_coef", "value_coef"), low=0.0, strict=False,
+           what="a number >= 0")
+  if not all(h >= 1 for h in p.value_hidden):
+    raise ConfigError(f"ppo.value_hidden sizes must be positive, got {p.value_hidden}")
+
+
+def check_bc(b: "BCConfig") -> None:
+  """The bc section's numbers and loss (ConfigError naming the field); part of `validate`."""
+  _positive_ints("bc", b, ("num_steps", "steps_per_chunk", "batch_size"))
+  _numbers("bc", b, ("learning_rate",), low=0.0, strict=True, what="a positive number")
+  if b.loss not in BC_LOSSES:
+    raise ConfigError(f"bc.loss must be one of {', '.join(BC_LOSSES)}, got {b.loss!r}")
+
+
+def check_baselines(b: "BaselineConfig") -> None:
+  """The baselines section (ConfigError naming the field); part of `validate`."""
+  _numbers("baselines", b, ("dac_gradient_penalty", "dac_entropy_coef", "gail_entropy_coef",
+                            "reward_clip"), low=0.0, strict=False,
+           what="a finite number >= 0")
+  _numbers("baselines", b, ("pwil_alpha", "pwil_beta"), low=0.0, strict=True,
+           what="a positive number")
+  if b.dac_reward not in DAC_REWARDS:
+    raise ConfigError(f"baselines.dac_reward must be one of {', '.join(DAC_REWARDS)}, "
+                      f"got {b.dac_reward!r}")
+
+
+
 def validate(cfg: TrainConfig, *, seeds: int = 1) -> None:
   """Checks a config without compiling anything. Raises ConfigError naming the field.
 
@@ -445,6 +496,9 @@ def validate(cfg: TrainConfig, *, seeds: int = 1) -> None:
     if choices is not None and leaf.value not in choices:
       raise ConfigError(choice_error(leaf.field.metadata.get("alias", leaf.name), leaf.value,
                                      choices))
+  check_ppo(cfg.ppo)
+  check_bc(cfg.bc)
+  check_baselines(cfg.baselines)
   need(not cfg.reward.absorbing or cfg.sac.discount < 1.0,
        f"reward.absorbing needs sac.discount < 1 (the absorbing tail is r_abs / (1 - gamma)), "
        f"got {cfg.sac.discount}")

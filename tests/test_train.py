@@ -115,6 +115,11 @@ def _cli(*args, timeout=600):   # a hang guard, not a speed check
     (["--preset", "gpu9"], "unknown preset 'gpu9'"),
     (["--sac.batch_size", "512", "--buffer_size", "300"], "larger than buffer_size"),
     (["--reward.space", "xyz"], "unknown reward.space 'xyz'"),
+    # the learners' and baselines' own sections, checked by config.validate too (issue 15:
+    # this printed a traceback after building the env)
+    (["--algo", "gail-ppo", "--ppo.clip_eps", "-1"], "ppo.clip_eps must be a positive number"),
+    (["--algo", "bc", "--bc.num_steps", "0"], "bc.num_steps must be a positive integer"),
+    (["--algo", "dac", "--baselines.pwil_beta", "0"], "baselines.pwil_beta must be a positive"),
 ])
 def test_cli_rejects_bad_values_before_compiling(args, message):
   rc, err, compiled = _cli(*args)

@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from swil_jax import optim
+from swil_jax import config, optim
 from swil_jax.config import BC_LOSSES, BCConfig
 from swil_jax import demos as demos_lib
 from swil_jax import rollout
@@ -42,15 +42,8 @@ def bc_config(cfg: Any) -> BCConfig:
   return bcfg
 
 
-def _check(bcfg: BCConfig) -> None:
-  for name in ("num_steps", "steps_per_chunk", "batch_size"):
-    v = getattr(bcfg, name)
-    if not (isinstance(v, int) and v >= 1):
-      raise ValueError(f"bc.{name} must be a positive integer, got {v!r}")
-  if not (math.isfinite(bcfg.learning_rate) and bcfg.learning_rate > 0):
-    raise ValueError(f"bc.learning_rate must be a positive number, got {bcfg.learning_rate!r}")
-  if bcfg.loss not in BC_LOSSES:
-    raise ValueError(f"bc.loss must be one of {', '.join(BC_LOSSES)}, got {bcfg.loss!r}")
+def _check(c) -> None:
+  config.check_bc(c)   # the one set of rules, also run by config.validate
 
 
 def bc_loss(nets: sac_lib.SACNetworks, sac_state: sac_lib.SACState, policy_params: Any,

@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from swil_jax import optim
+from swil_jax import config, optim
 from swil_jax.config import PPOConfig
 from swil_jax import demos as demos_lib
 from swil_jax import replay as replay_lib
@@ -57,25 +57,8 @@ def ppo_config(cfg: Any) -> PPOConfig:
   return pcfg
 
 
-def _check(pcfg: PPOConfig) -> None:
-  for name in ("unroll_length", "num_minibatches", "num_epochs"):
-    v = getattr(pcfg, name)
-    if not (isinstance(v, int) and v >= 1):
-      raise ValueError(f"ppo.{name} must be a positive integer, got {v!r}")
-  for name in ("discount", "gae_lambda"):
-    v = getattr(pcfg, name)
-    if not 0.0 <= v <= 1.0:
-      raise ValueError(f"ppo.{name} must be in [0, 1], got {v!r}")
-  for name in ("clip_eps", "learning_rate", "max_grad_norm"):
-    v = getattr(pcfg, name)
-    if not (math.isfinite(v) and v > 0):
-      raise ValueError(f"ppo.{name} must be a positive number, got {v!r}")
-  for name in ("entropy_coef", "value_coef"):
-    v = getattr(pcfg, name)
-    if not (math.isfinite(v) and v >= 0):
-      raise ValueError(f"ppo.{name} must be a number >= 0, got {v!r}")
-  if not all(h >= 1 for h in pcfg.value_hidden):
-    raise ValueError(f"ppo.value_hidden sizes must be positive, got {pcfg.value_hidden}")
+def _check(c) -> None:
+  config.check_ppo(c)   # the one set of rules, also run by config.validate
 
 
 # ----------------------------------------------------------------------------- pure stages

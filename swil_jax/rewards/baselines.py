@@ -62,7 +62,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from swil_jax import optim
+from swil_jax import config, optim
 from swil_jax.config import DAC_REWARDS, BaselineConfig
 from swil_jax.rewards import interface, projection, spaces
 from swil_jax.rewards.interface import PolicyContext
@@ -72,18 +72,7 @@ from swil_jax.types import Metrics, Transition
 def baseline_config(cfg: Any) -> BaselineConfig:
   """`cfg.baselines` if the TrainConfig has it, else the defaults; validated."""
   bcfg = getattr(cfg, "baselines", None) or BaselineConfig()
-  for name in ("dac_gradient_penalty", "dac_entropy_coef", "gail_entropy_coef",
-               "reward_clip"):
-    v = getattr(bcfg, name)
-    if not (math.isfinite(v) and v >= 0):
-      raise ValueError(f"baselines.{name} must be a finite number >= 0, got {v!r}")
-  for name in ("pwil_alpha", "pwil_beta"):
-    v = getattr(bcfg, name)
-    if not (math.isfinite(v) and v > 0):
-      raise ValueError(f"baselines.{name} must be a positive number, got {v!r}")
-  if bcfg.dac_reward not in DAC_REWARDS:
-    raise ValueError(f"baselines.dac_reward must be one of {', '.join(DAC_REWARDS)}, "
-                     f"got {bcfg.dac_reward!r}")
+  config.check_baselines(bcfg)   # the one set of rules, also run by config.validate
   return bcfg
 
 
