@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from swil_jax import replay as replay_lib
+from swil_jax import rollout
 from swil_jax import sac as sac_lib
 from swil_jax.config import TrainConfig
 from swil_jax.types import Transition
@@ -175,3 +176,11 @@ class ShardAxis:
     if self.reduce_axis is None:
       return tree
     return jax.tree.map(lambda x: jax.lax.pmean(x, self.name), tree)
+
+
+def evaluate_deterministic(nets: "sac_lib.SACNetworks", sac_state: "sac_lib.SACState",
+                           eval_env: Any, cfg: TrainConfig, key: jax.Array) -> jax.Array:
+  """[eval_episodes] returns of the SAC-shaped policy's mean action (BC's and PPO's eval)."""
+  policy = sac_lib.make_policy_fn(nets, sac_state, deterministic=True)
+  return rollout.evaluate(eval_env, policy, key, num_episodes=cfg.eval_episodes,
+                          episode_length=cfg.env.episode_length)

@@ -31,19 +31,16 @@ from swil_jax import demos as demos_lib
 from swil_jax import rollout
 from swil_jax import sac as sac_lib
 from swil_jax.rewards.interface import ImitationReward
-from swil_jax.pipeline import Pipeline, Schedule, checkpoint_chunks, count_nonfinite
+from swil_jax.pipeline import (Pipeline, Schedule, checkpoint_chunks, count_nonfinite,
+                               evaluate_deterministic)
 from swil_jax.types import Metrics, Transition
 
 
 def bc_config(cfg: Any) -> BCConfig:
   """`cfg.bc` if the TrainConfig has it, else the defaults; validated."""
   bcfg = getattr(cfg, "bc", None) or BCConfig()
-  _check(bcfg)
+  config.check_bc(bcfg)
   return bcfg
-
-
-def _check(c) -> None:
-  config.check_bc(c)   # the one set of rules, also run by config.validate
 
 
 def bc_loss(nets: sac_lib.SACNetworks, sac_state: sac_lib.SACState, policy_params: Any,
@@ -110,7 +107,7 @@ def pretrain(nets: sac_lib.SACNetworks, sac_state: sac_lib.SACState, expert: Tra
   Returns:
     The SAC state with the cloned policy.
   """
-  _check(BCConfig(num_steps=steps, batch_size=batch_size, learning_rate=learning_rate,
+  config.check_bc(BCConfig(num_steps=steps, batch_size=batch_size, learning_rate=learning_rate,
                   loss=loss))
   if fit_normalizer_first:
     sac_state = fit_normalizer(sac_state, expert)
@@ -162,7 +159,7 @@ def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: ImitationReward, *,
   """
   del imit
   bcfg = bc_cfg or bc_config(cfg)
-  _check(bcfg)
+  config.check_bc(bcfg)
   nets = sac_lib.make_networks(rollout.obs_size(env), rollout.action_size(env), cfg.sac)
   optimizer = optax.adam(bcfg.learning_rate)
   chunks = math.ceil(bcfg.num_steps / bcfg.steps_per_chunk)
@@ -199,8 +196,6 @@ def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: ImitationReward, *,
     return state, m
 
   def evaluate(state: BCState, key: jax.Array) -> jax.Array:
-    policy = sac_lib.make_policy_fn(nets, state.sac, deterministic=True)
-    return rollout.evaluate(eval_env, policy, key, num_episodes=cfg.eval_episodes,
-                            episode_length=cfg.env.episode_length)
+    return evaluate_deterministic(nets, state.sac, eval_env, cfg, key)
 
   return Pipeline(init=init, chunk=chunk, evaluate=evaluate, schedule=sched)

@@ -46,19 +46,16 @@ from swil_jax import rollout
 from swil_jax import sac as sac_lib
 from swil_jax.sac import tanh_gaussian_log_prob
 from swil_jax.rewards.interface import ImitationReward, PolicyContext
-from swil_jax.pipeline import Pipeline, Schedule, checkpoint_chunks, count_nonfinite
+from swil_jax.pipeline import (Pipeline, Schedule, checkpoint_chunks, count_nonfinite,
+                               evaluate_deterministic)
 from swil_jax.types import Metrics, Transition
 
 
 def ppo_config(cfg: Any) -> PPOConfig:
   """`cfg.ppo` if the TrainConfig has it, else the defaults; validated."""
   pcfg = getattr(cfg, "ppo", None) or PPOConfig()
-  _check(pcfg)
+  config.check_ppo(pcfg)
   return pcfg
-
-
-def _check(c) -> None:
-  config.check_ppo(c)   # the one set of rules, also run by config.validate
 
 
 # ----------------------------------------------------------------------------- pure stages
@@ -210,7 +207,7 @@ def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: ImitationReward, *,
     ValueError: bad PPO settings, or U E not divisible by num_minibatches.
   """
   pcfg = ppo_cfg or ppo_config(cfg)
-  _check(pcfg)
+  config.check_ppo(pcfg)
   e, u = cfg.num_envs, pcfg.unroll_length
   batch = e * u
   if batch % pcfg.num_minibatches:
@@ -349,8 +346,6 @@ def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: ImitationReward, *,
     return state, m
 
   def evaluate(state: PPOState, key: jax.Array) -> jax.Array:
-    policy = sac_lib.make_policy_fn(nets, state.sac, deterministic=True)
-    return rollout.evaluate(eval_env, policy, key, num_episodes=cfg.eval_episodes,
-                            episode_length=cfg.env.episode_length)
+    return evaluate_deterministic(nets, state.sac, eval_env, cfg, key)
 
   return Pipeline(init=init, chunk=chunk, evaluate=evaluate, schedule=sched)

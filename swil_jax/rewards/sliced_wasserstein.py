@@ -178,12 +178,7 @@ def projected_w2(x_proj: jax.Array, y_proj: jax.Array) -> jax.Array:
     [K] squared W2 of each slice.
   """
   x_proj, y_proj = jnp.asarray(x_proj), jnp.asarray(y_proj)
-  if x_proj.ndim != 2 or y_proj.ndim != 2:
-    raise ValueError(f"projected samples must be [N, K] and [M, K], got "
-                     f"{x_proj.shape} and {y_proj.shape}.")
-  if x_proj.shape[1] != y_proj.shape[1]:
-    raise ValueError(f"both sets need the same number of slices K, got "
-                     f"{x_proj.shape[1]} and {y_proj.shape[1]}.")
+  _check_pair(x_proj, y_proj, "projected samples", "K", "the same number of slices K")
   return w2_squared_quantile(x_proj.T, y_proj.T)
 
 
@@ -192,13 +187,17 @@ def projected_w2(x_proj: jax.Array, y_proj: jax.Array) -> jax.Array:
 # ----------------------------------------------------------------------------
 
 
-def _check_samples(x: jax.Array, y: jax.Array) -> None:
+def _check_pair(x: jax.Array, y: jax.Array, what: str, dim: str, same: str) -> None:
+  """ValueError unless x [N, dim] and y [M, dim] are 2-D with the same last axis."""
   if x.ndim != 2 or y.ndim != 2:
-    raise ValueError(f"x and y must be [N, d] and [M, d], got {x.shape} and "
+    raise ValueError(f"{what} must be [N, {dim}] and [M, {dim}], got {x.shape} and "
                      f"{y.shape}.")
   if x.shape[1] != y.shape[1]:
-    raise ValueError(f"x and y need the same feature size d, got {x.shape[1]} "
-                     f"and {y.shape[1]}.")
+    raise ValueError(f"{what} need {same}, got {x.shape[1]} and {y.shape[1]}.")
+
+
+def _check_samples(x: jax.Array, y: jax.Array) -> None:
+  _check_pair(x, y, "x and y", "d", "the same feature size d")
 
 
 def _project(x: jax.Array, y: jax.Array,
