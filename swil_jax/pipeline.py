@@ -88,8 +88,21 @@ def make_schedule(cfg: TrainConfig, uses_updates: bool = True) -> Schedule:
                   checkpoint_every_chunks=checkpoint_chunks(cfg.checkpoint_every, chunk_steps))
 
 
+class RunInit(NamedTuple):
+  """init's first argument when runs differ in more than their key (train(reward_factors=)).
+
+  A pytree in place of the key: the layouts vmap, shard and place it as they do the
+  key, along the same leading run axis. Learners that accept it: the off-policy one.
+  """
+  key: jax.Array
+  reward_factor: jax.Array    # scalar per run: imit.set_reward_factor before the prefill
+
+
 class Pipeline(NamedTuple):
-  """The compiled-once functions of one run (each vmapped over seeds once compiled)."""
+  """The compiled-once functions of one run (each vmapped over seeds once compiled).
+
+  init's first argument is the run's key, or a `RunInit` where the learner accepts it.
+  """
   init: Callable[[jax.Array, Transition], TrainState]
   chunk: Callable[[TrainState, Transition], tuple[TrainState, dict]]
   evaluate: Callable[[TrainState, jax.Array], jax.Array]

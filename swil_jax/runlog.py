@@ -1,7 +1,9 @@
 """The run directory: config.json, metrics.jsonl, TensorBoard, checkpoints, policy, summary.
 
 Layout of `--out DIR`:
-  config.json     the full TrainConfig, seeds, versions, command line
+  config.json     the full TrainConfig, seeds, reward_factors (train(reward_factors=...):
+                  then len(factors) * seeds runs, run a * seeds + j = seed j, factor a;
+                  absent otherwise), versions, command line
   metrics.jsonl   one JSON line per log interval (appended; rewritten on resume so
                   that it ends exactly at the restored checkpoint)
   events.jsonl    notable events (divergence, resume)
@@ -158,9 +160,10 @@ class RunDir:
   """Owns the files of one run directory."""
 
   def __init__(self, out_dir: str, *, cfg: Any, seeds: int, resume: bool, wandb: bool = False,
-               checked: bool = False):
+               checked: bool = False, reward_factors: Optional[Sequence[float]] = None):
     """checked: `check_run_dir(out_dir, resume=resume)` already passed (train() runs it
-    before the env build, so a bad --out fails fast); else it runs here."""
+    before the env build, so a bad --out fails fast); else it runs here.
+    reward_factors: train()'s (checked) factors, or None."""
     from swil_jax.checkpoint import Checkpointer
     if not checked:
       check_run_dir(out_dir, resume=resume)
@@ -168,9 +171,13 @@ class RunDir:
     self.state_bytes: Optional[int] = None   # one checkpoint's arrays; set by train()
     self.path.mkdir(parents=True, exist_ok=True)
     record = {"config": dataclasses.asdict(cfg), "seeds": seeds}
+    if reward_factors is not None:
+      record["reward_factors"] = [float(f) for f in reward_factors]
+    self.reward_factors = record.get("reward_factors")
+    self.runs = seeds * (len(reward_factors) if reward_factors is not None else 1)
     cfg_path = self.path / "config.json"
-    if resume:
-      self._check_stored_config(cfg_path, cfg, seeds)   # train() logs the resume event
+    if resume:   # train() logs the resume event
+      self._check_stored_config(cfg_path, cfg, seeds, self.reward_factors)
     else:
       record.update(versions=package_versions(RUN_PACKAGES, missing="not installed"),
                     argv=sys.argv, created=time.strftime("%Y-%m-%dT%H:%M:%S"),
@@ -193,20 +200,25 @@ class RunDir:
                                    resume="allow")
 
   @staticmethod
-  def _check_stored_config(cfg_path: Path, cfg: Any, seeds: int) -> None:
+  def _check_stored_config(cfg_path: Path, cfg: Any, seeds: int,
+                           reward_factors: Optional[list[float]] = None) -> None:
     """The stored config, with defaults for fields added since it was written, must be cfg."""
     try:
       stored = json.loads(cfg_path.read_text())
       stored_cfg = config_from_dict(stored["config"])
     except (OSError, ValueError, KeyError, TypeError) as e:
       raise ConfigError(f"--resume: cannot read the config in {cfg_path}: {e}") from None
-    if stored_cfg == cfg and stored.get("seeds") == seeds:
+    if (stored_cfg == cfg and stored.get("seeds") == seeds
+        and stored.get("reward_factors") == reward_factors):
       return
     a, b = _flatten(dataclasses.asdict(stored_cfg)), _flatten(dataclasses.asdict(cfg))
     diff = [f"{k}: stored {a.get(k)!r}, given {b.get(k)!r}" for k in sorted(set(a) | set(b))
             if a.get(k) != b.get(k)]
     if stored.get("seeds") != seeds:
       diff.append(f"seeds: stored {stored.get('seeds')!r}, given {seeds!r}")
+    if stored.get("reward_factors") != reward_factors:
+      diff.append(f"reward_factors: stored {stored.get('reward_factors')!r}, "
+                  f"given {reward_factors!r}")
     raise ConfigError(f"--resume: the config differs from {cfg_path} ({'; '.join(diff)}); resume "
                       "with the stored config (no other flags)")
 
@@ -303,8 +315,9 @@ class RunDir:
       except BaseException:
         remove_policy()
         raise
+    # "seeds": the policy checkpoint's rows (all runs of a reward_factors run)
     text = json.dumps({"env": cfg["config"]["env"], "sac": cfg["config"]["sac"],
-                       "seeds": cfg["seeds"], "obs_size": obs_size, "action_size": action_size},
+                       "seeds": self.runs, "obs_size": obs_size, "action_size": action_size},
                       indent=2)
     with self._writes("policy.json", self.path / "policy.json", len(text)):
       fileio.atomic_write(self.path / "policy.json", text)
@@ -317,6 +330,8 @@ class RunDir:
         "normalized_return_per_seed": (result.normalized_return.tolist()
                                        if result.normalized_return is not None else None),
         "expert_return": expert.return_mean, "demos": expert.directory,
+        # per-seed lists above: run a * seeds + j is seed j with reward_factors[a]
+        "seeds": cfg["seeds"], "reward_factors": self.reward_factors,
         "init_seconds": init_time,  # compiling init + prefill + running them
         "chunk_compile_seconds": compile_time,
         "train_seconds": float(sum(m["chunk_seconds"] for m in result.metrics)),

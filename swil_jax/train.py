@@ -8,6 +8,8 @@ chunks, flattens metrics, checks for divergence, evaluates, logs (swil_jax/runlo
 and checkpoints. `python -m swil_jax.train` runs `cli.main`. docs/architecture.md has the
 layers; the names other code used to import from here are re-exported below.
 """
+import math
+import numbers
 import os
 import sys
 import time
@@ -32,7 +34,7 @@ from swil_jax.config import (  # noqa: F401
 from swil_jax.config import merge as _merge  # noqa: F401
 from swil_jax.learners.offpolicy import make_train  # noqa: F401
 from swil_jax.pipeline import (  # noqa: F401
-    Pipeline, Schedule, TrainState, checkpoint_chunks, make_schedule)
+    Pipeline, RunInit, Schedule, TrainState, checkpoint_chunks, make_schedule)
 from swil_jax.sharding import compile_pipeline  # noqa: F401
 from swil_jax.types import Transition
 
@@ -40,16 +42,48 @@ DATA_DIR = Path(os.environ.get("SWIL_DATA", Path(__file__).resolve().parent.pare
 
 
 def validate(cfg: TrainConfig, *, seeds: int = 1, devices: Optional[Sequence[Any]] = None,
-             verbose: bool = False) -> sharding.Layout:
+             verbose: bool = False, reward_factors: Optional[Sequence[float]] = None
+             ) -> sharding.Layout:
   """Checks a run without compiling anything; returns its device layout.
 
-  `config.validate` (every config field), then `sharding.plan` (shard_envs sizes that
-  must split over `devices`, default jax.devices(); multi-process rules). Raises
-  ConfigError naming the field. train() calls this once, before anything is built.
+  `config.validate` (every config field), `check_reward_factors`, then `sharding.plan`
+  (shard_envs sizes that must split over `devices`, default jax.devices(); multi-process
+  rules; seed sharding sees all len(reward_factors) * seeds runs). Raises ConfigError
+  naming the field. train() calls this once, before anything is built.
   verbose: print plan's note when seed sharding falls back to one device.
   """
   config_lib.validate(cfg, seeds=seeds)
-  return sharding.plan(cfg, seeds=seeds, devices=devices, verbose=verbose)
+  factors = check_reward_factors(cfg, reward_factors)
+  runs = seeds * (len(factors) if factors is not None else 1)
+  return sharding.plan(cfg, seeds=runs, devices=devices, verbose=verbose)
+
+
+# Algorithms whose reward takes a per-run factor (ImitationReward.set_reward_factor).
+REWARD_FACTOR_ALGOS = ("swil",)
+
+
+def check_reward_factors(cfg: TrainConfig, reward_factors: Optional[Sequence[float]]
+                         ) -> Optional[tuple[float, ...]]:
+  """train()'s `reward_factors` as a tuple of floats (None stays None); ConfigError if bad.
+
+  They must be a non-empty sequence of finite real numbers, for an algorithm of
+  REWARD_FACTOR_ALGOS.
+  """
+  if reward_factors is None:
+    return None
+  if cfg.algo not in REWARD_FACTOR_ALGOS:
+    raise ConfigError(f"reward_factors multiply the SWIL reward: algo must be one of "
+                      f"{', '.join(REWARD_FACTOR_ALGOS)}, got {cfg.algo!r}")
+  if isinstance(reward_factors, (str, bytes)) or not isinstance(reward_factors, Sequence):
+    raise ConfigError(f"reward_factors must be a sequence of numbers, got {reward_factors!r}")
+  if not reward_factors:
+    raise ConfigError("reward_factors must hold at least one factor, got an empty sequence")
+  for f in reward_factors:
+    if (isinstance(f, bool) or not isinstance(f, numbers.Real)
+        or not math.isfinite(float(f))):
+      raise ConfigError(f"reward_factors must be finite real numbers, got {f!r} in "
+                        f"{list(reward_factors)!r}")
+  return tuple(float(f) for f in reward_factors)
 
 
 # ----------------------------------------------------------------------------- demos
@@ -113,11 +147,13 @@ def load_expert(cfg: TrainConfig, obs_size: int, action_size: int, *,
 # ----------------------------------------------------------------------------- train()
 
 class TrainResult(NamedTuple):
-  state: TrainState           # final state, leading seed axis
+  """Per-run arrays have one row per run: the seeds, or with train(reward_factors=F)
+  len(F) * seeds rows, run a * seeds + j being seed j with factor F[a]."""
+  state: TrainState           # final state, leading run (seed) axis
   policy_params: Any          # SAC policy params (+ normalizer) per seed
   metrics: list[dict]         # one entry per log interval (as in metrics.jsonl)
-  eval_returns: np.ndarray    # [seeds, eval_episodes] of the final evaluation
-  normalized_return: Optional[np.ndarray]  # [seeds] mean return / expert return
+  eval_returns: np.ndarray    # [runs, eval_episodes] of the final evaluation
+  normalized_return: Optional[np.ndarray]  # [runs] mean return / expert return
   schedule: Schedule
 
 
@@ -140,7 +176,8 @@ ON_POLICY: dict[str, Callable[..., Pipeline]] = {
 assert tuple(ON_POLICY) == config_lib.OWN_LEARNER
 
 
-def train(cfg: TrainConfig, *, seeds: int = 1, out_dir: Optional[str] = None,
+def train(cfg: TrainConfig, *, seeds: int = 1, reward_factors: Optional[Sequence[float]] = None,
+          out_dir: Optional[str] = None,
           resume: bool = False, progress: bool = False, stop_after_chunks: Optional[int] = None,
           wandb: bool = False, devices: Optional[Sequence[Any]] = None) -> TrainResult:
   """Trains `seeds` seeds of `cfg` in one vmapped program.
@@ -149,6 +186,13 @@ def train(cfg: TrainConfig, *, seeds: int = 1, out_dir: Optional[str] = None,
     cfg: the run's configuration.
     seeds: number of seeds vmapped together; seed i of the sweep is seed cfg.seed + i
       (the same as a single run with that seed).
+    reward_factors: "arms" in the same program (algo "swil" only): F factors on the
+      SWIL reward (e.g. (1.0, 0.0, -1.0): as configured, zeroed, sign-flipped). The
+      program then vmaps len(F) * seeds runs; run a * seeds + j is seed j (its PRNG
+      keys, train and eval, are those of seed j without factors) with the reward of
+      `config.with_reward_factor(cfg, F[a])`. Every per-seed array (metrics' `*_per_seed`,
+      eval returns, policy params, the state) has that many rows in that order.
+      Recorded in config.json (`reward_factors`; `seeds` stays S) and summary.json.
     out_dir: run directory (config.json, metrics.jsonl, tb/, checkpoints/, policy/,
       summary.json). Refuses an existing non-empty directory unless `resume`.
     resume: continue from the newest readable checkpoint in out_dir.
@@ -172,17 +216,22 @@ def train(cfg: TrainConfig, *, seeds: int = 1, out_dir: Optional[str] = None,
   # The run directory's lock (if any) is held until this returns or raises.
   with preempt.StopOnSignal(enabled=jax.process_count() == 1) as stop, \
        runlock.RunLock() as lock:
-    return _train_impl(cfg, seeds=seeds, out_dir=out_dir, resume=resume, progress=progress,
+    return _train_impl(cfg, seeds=seeds, reward_factors=reward_factors, out_dir=out_dir,
+                       resume=resume, progress=progress,
                        stop_after_chunks=stop_after_chunks, wandb=wandb, devices=devices,
                        stop=stop, lock=lock)
 
 
-def _train_impl(cfg: TrainConfig, *, seeds: int, out_dir: Optional[str], resume: bool,
+def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequence[float]],
+                out_dir: Optional[str], resume: bool,
                 progress: bool, stop_after_chunks: Optional[int], wandb: bool,
                 devices: Optional[Sequence[Any]], stop: preempt.StopOnSignal,
                 lock: runlock.RunLock) -> TrainResult:
   from swil_jax import runlog   # orbax: imported when a run starts, not for --help
-  layout = validate(cfg, seeds=seeds, devices=devices, verbose=True)   # device layout
+  layout = validate(cfg, seeds=seeds, devices=devices, verbose=True,   # device layout
+                    reward_factors=reward_factors)
+  factors = check_reward_factors(cfg, reward_factors)
+  runs = seeds * (len(factors) if factors is not None else 1)
   if out_dir:
     if jax.process_count() > 1:   # multi-host (swil_jax/sharding.py, docs/multihost.md)
       raise ConfigError(f"a run directory (--out) in a {jax.process_count()}-process run is not "
@@ -194,7 +243,8 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, out_dir: Optional[str], resume:
   obs_size, action_size = rollout.obs_size(env), rollout.action_size(env)
   expert = load_expert(cfg, obs_size, action_size, demos=demo_file)
   imit = registry.make(cfg.algo, cfg, obs_size, action_size)
-  run = (runlog.RunDir(out_dir, cfg=cfg, seeds=seeds, resume=resume, wandb=wandb, checked=True)
+  run = (runlog.RunDir(out_dir, cfg=cfg, seeds=seeds, resume=resume, wandb=wandb, checked=True,
+                       reward_factors=factors)
          if out_dir else None)
   if cfg.algo in ON_POLICY:  # own learners (PPO, BC): same Pipeline shape, one device
     layout = sharding.Layout("single")
@@ -204,12 +254,16 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, out_dir: Optional[str], resume:
   experts = layout.replicate(expert.transitions)
   sched = pipe.schedule
   train_keys, eval_keys = _seed_keys(cfg.seed, seeds)
+  init_arg: Any = train_keys
+  if factors is not None:   # run a * seeds + j: seed j's keys, factor a
+    train_keys, eval_keys = (jnp.concatenate([k] * len(factors)) for k in (train_keys, eval_keys))
+    init_arg = RunInit(train_keys, jnp.repeat(jnp.asarray(factors), seeds))
 
   t0 = time.time()
   state, start_chunk, lines = None, 0, []
   if run is not None and resume:
     # An abstract template (eval_shape): restoring runs no init program.
-    restored = run.checkpointer.restore_latest(jax.eval_shape(pipe.init, train_keys, experts))
+    restored = run.checkpointer.restore_latest(jax.eval_shape(pipe.init, init_arg, experts))
     if restored is None:   # killed before the first checkpoint: start over
       lines = run.truncate_metrics(0)
     else:
@@ -224,7 +278,7 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, out_dir: Optional[str], resume:
     run.log_event({"resumed": True, "resumed_from_chunk": start_chunk,
                    "env_steps": int(meta["env_steps"]) if restored else 0})
   if state is None:
-    state = pipe.init(train_keys, experts)
+    state = pipe.init(init_arg, experts)
   jax.block_until_ready(state)
   if run is not None:   # for the disk-full messages
     run.state_bytes = runlog.state_bytes(state)
@@ -248,7 +302,7 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, out_dir: Optional[str], resume:
     elapsed = time.time() - t_chunk
     env_steps = int(np.asarray(sharding.to_host(state.env_steps)).reshape(-1)[0])
     line = {"chunk": c + 1, "env_steps": env_steps,
-            "steps_per_sec": sched.chunk_env_steps * seeds / elapsed,
+            "steps_per_sec": sched.chunk_env_steps * runs / elapsed,
             "chunk_seconds": elapsed}
     for k, v in m.items():
       v = np.asarray(v, np.float64)
@@ -256,7 +310,7 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, out_dir: Optional[str], resume:
       line[k + "_per_seed"] = v.tolist()
     bad, bad_seeds = [], set()
     for k, v in m.items():
-      v = np.asarray(v).reshape(seeds, -1)
+      v = np.asarray(v).reshape(runs, -1)
       flags = (v > 0) if k == "nonfinite_params" else ~np.isfinite(v)
       if np.any(flags):
         bad.append("params" if k == "nonfinite_params" else k)

@@ -23,7 +23,7 @@ from swil_jax import rollout
 from swil_jax import sac as sac_lib
 from swil_jax.config import TrainConfig
 from swil_jax.rewards.interface import ImitationReward, PolicyContext
-from swil_jax.pipeline import (Pipeline, ShardAxis, TrainState, count_nonfinite,
+from swil_jax.pipeline import (Pipeline, RunInit, ShardAxis, TrainState, count_nonfinite,
                                make_schedule)
 from swil_jax.types import Transition
 
@@ -116,15 +116,23 @@ def make_train(cfg: TrainConfig, env: Any, eval_env: Any, imit: ImitationReward,
       m.update(md)
     return state, m
 
-  def init(key: jax.Array, expert: Transition) -> TrainState:
+  def init(key: jax.Array | RunInit, expert: Transition) -> TrainState:
+    factor = None
+    if isinstance(key, RunInit):   # a per-run reward factor (train(reward_factors=...))
+      if imit.set_reward_factor is None:
+        raise ValueError(f"the {imit.name!r} reward has no per-run reward factor")
+      key, factor = key.key, key.reward_factor
     k_env, k_sac, k_imit, k_prefill, key = jax.random.split(key, 5)
     env_state = rollout.reset(env, shard.key(k_env), e_local)
     example = jax.tree.map(lambda x: x[0],
                            rollout.step(env, env_state, jnp.zeros((e_local, action_size)))[1])
+    imitation = imit.init(k_imit, expert)
+    if factor is not None:   # before the prefill: its stored rewards already carry it
+      imitation = imit.set_reward_factor(imitation, factor)
     state = TrainState(env_state=env_state,
                        replay=replay_lib.init(capacity, example),
                        sac=sac_lib.init(nets, k_sac, cfg.sac),
-                       imitation=imit.init(k_imit, expert),
+                       imitation=imitation,
                        key=key, env_steps=jnp.zeros((), jnp.int32))
 
     def prefill_one(s, k):

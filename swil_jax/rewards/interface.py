@@ -46,6 +46,9 @@ class ImitationReward:
   update_batch_size: int = 256
   # False for the ground-truth reward: no discriminator updates are scheduled.
   uses_updates: bool = True
+  # (state, factor scalar) -> state whose rewards (observe's and reward's) are multiplied
+  # by factor: a per-run traced factor (train(reward_factors=...)); None: not supported.
+  set_reward_factor: Optional[Callable[[Any, jax.Array], Any]] = None
 
 
 def no_observe(state: Any, fresh: Transition, ctx: PolicyContext) -> tuple[Any, jax.Array]:

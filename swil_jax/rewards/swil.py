@@ -44,6 +44,10 @@ class SWILState:
   cache: sw.AtomCache         # sorted atoms [Q, K, n] of each snapshot, valid mask, position
   loc: jax.Array              # [Q, K] per-slice shift of each snapshot (0 if not standardized)
   scale: jax.Array            # [Q, K] per-slice unit of each snapshot (1 if not standardized)
+  # Scalar multiplying the whole reward `finish` returns (1 unless set per run by
+  # `ImitationReward.set_reward_factor`, train(reward_factors=...)): equal to
+  # config.with_reward_factor(cfg, factor), as a traced value.
+  factor: jax.Array
 
 
 def features(t: Transition, space: str, absorbing: bool = False) -> jax.Array:
@@ -72,7 +76,8 @@ def make_swil(cfg: Any, obs_size: int, action_size: int) -> interface.ImitationR
         disc=disc,
         snapshots=jax.tree.map(lambda v: jnp.zeros((q,) + v.shape, v.dtype), disc.variables),
         cache=sw.init_cache(q, nets.module.num_outputs, n),
-        loc=jnp.zeros((q, nets.module.num_outputs)), scale=jnp.ones((q, nets.module.num_outputs)))
+        loc=jnp.zeros((q, nets.module.num_outputs)), scale=jnp.ones((q, nets.module.num_outputs)),
+        factor=jnp.ones(()))
 
   def update(state: SWILState, policy: Transition, expert: Transition, key: jax.Array,
              ctx: PolicyContext) -> tuple[SWILState, dict]:
@@ -97,9 +102,10 @@ def make_swil(cfg: Any, obs_size: int, action_size: int) -> interface.ImitationR
     snapshots = jax.tree.map(lambda stack, x: stack.at[slot].set(x), state.snapshots, v)
     metrics = dict(metrics, sw2_atoms=jnp.mean(sw.projected_w2(pa.T, ea.T)),
                    projection_scale=jnp.mean(unit))
-    return SWILState(disc=disc, snapshots=snapshots, cache=sw.push_atoms(state.cache, pa, ea),
-                     loc=state.loc.at[slot].set(loc), scale=state.scale.at[slot].set(unit)
-                     ), metrics
+    return state.replace(disc=disc, snapshots=snapshots,
+                         cache=sw.push_atoms(state.cache, pa, ea),
+                         loc=state.loc.at[slot].set(loc), scale=state.scale.at[slot].set(unit)
+                         ), metrics
 
   def project_q(state: SWILState, x: jax.Array) -> jax.Array:
     """[Q, B, K]: features x [B, F] projected by every cached snapshot's net."""
@@ -112,12 +118,19 @@ def make_swil(cfg: Any, obs_size: int, action_size: int) -> interface.ImitationR
                            **per_atom)
 
   def finish(state: SWILState, r: jax.Array, t: Transition) -> jax.Array:
-    """Adds the offset and, with absorbing states, the terminal steps' absorbing tail."""
+    """Adds the offset and, with absorbing states, the terminal steps' absorbing tail,
+    then multiplies by the run's factor.
+
+    Every term is linear in (scale, offset): r = scale * raw, offset, and the tail's
+    r_abs = scale * raw_abs. So factor * (scale raw + offset + c term scale raw_abs) is
+    the reward of scale and offset multiplied by factor (`config.with_reward_factor`),
+    bitwise for factors 1, 0 and -1 (negation commutes with rounding).
+    """
     r = r + rcfg.offset
     if absorbing:
       r_abs = atom_reward(state, x_abs[None])[0]
       r = spaces.absorbing_tail(r, r_abs, t.termination, cfg.sac.discount)
-    return r
+    return r * state.factor.astype(r.dtype)
 
   def reward(state: SWILState, batch_t: Transition, ctx: PolicyContext) -> jax.Array:
     del ctx
@@ -139,7 +152,11 @@ def make_swil(cfg: Any, obs_size: int, action_size: int) -> interface.ImitationR
       stored = finish(state, rep.reward, fresh)
     return state.replace(cache=cache), stored
 
+  def set_reward_factor(state: SWILState, factor: jax.Array) -> SWILState:
+    return state.replace(factor=jnp.asarray(factor, state.factor.dtype))
+
   return interface.ImitationReward(name="swil", init=init, update=update, observe=observe,
                                    reward=reward, relabel=rcfg.relabel,
-                                   update_batch_size=batch)
+                                   update_batch_size=batch,
+                                   set_reward_factor=set_reward_factor)
 

@@ -1,0 +1,131 @@
+"""Reward-factor arms in one program: train(cfg, seeds=S, reward_factors=F).
+
+The SWIL state's traced `factor` gives exactly `config.with_reward_factor`'s reward (every
+reward form, absorbing on/off, relabel on/off, atom replacement on/off); run a * S + j of
+an arms program is seed j of a separate `train(with_reward_factor(cfg, F[a]), seeds=S)`;
+bad factors are refused before anything is built.
+"""
+import dataclasses
+import itertools
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from swil_jax import config, train
+from swil_jax.config import ConfigError, DiscConfig, RewardConfig, TrainConfig
+from swil_jax.rewards import registry
+from swil_jax.rewards.interface import PolicyContext
+from tests.test_swil_options import _transitions
+from tests.test_train import _strip_time, float64, tiny  # noqa: F401  (float64: a fixture)
+
+O, A = 3, 2
+CTX = PolicyContext()
+
+
+def _states(cfg):
+  """SWIL of cfg after one update, and its reward object."""
+  imit = registry.make("swil", cfg, O, A)
+  state = imit.init(jax.random.key(0), _transitions(jax.random.key(1), 32))
+  state, _ = imit.update(state, _transitions(jax.random.key(2), 32, 3),
+                         _transitions(jax.random.key(3), 32), jax.random.key(4), CTX)
+  return imit, state
+
+
+@pytest.mark.parametrize("form,absorbing,relabel,replace", [
+    *((f, a, False, False) for f, a in itertools.product(
+        ("replacement", "transport", "potential"), (False, True))),
+    # atom replacement: observe's online reward (relabel False) or the env's (True)
+    *((f, True, r, True) for f, r in itertools.product(("replacement", "potential"),
+                                                       (False, True))),
+    ("transport", False, True, False)])
+def test_state_factor_is_with_reward_factor(form, absorbing, relabel, replace):
+  cfg = TrainConfig(disc=DiscConfig(num_slices=4, batch_size=32),
+                    reward=RewardConfig(num_atoms=32, form=form, absorbing=absorbing,
+                                        relabel=relabel, replace_atoms=replace,
+                                        scale=1.7, offset=0.3))
+  imit, state = _states(cfg)
+  assert float(state.factor) == 1.0
+  batch = _transitions(jax.random.key(7), 12, term_every=4)
+  fresh = _transitions(jax.random.key(8), 8, term_every=3)
+  reward, observe = jax.jit(lambda s: imit.reward(s, batch, CTX)), jax.jit(
+      lambda s: imit.observe(s, fresh, CTX))
+  for f in (1.0, 0.0, -1.0, 0.37):
+    imit_f = registry.make("swil", config.with_reward_factor(cfg, f), O, A)
+    state_f = imit.set_reward_factor(state, f)
+    want_r = jax.jit(lambda s: imit_f.reward(s, batch, CTX))(state)
+    want_s, want_o = jax.jit(lambda s: imit_f.observe(s, fresh, CTX))(state)
+    got_s, got_o = observe(state_f)
+    check = (np.testing.assert_array_equal if f in (1.0, 0.0, -1.0) else
+             lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7))
+    check(reward(state_f), want_r)
+    check(got_o, want_o)
+    jax.tree.map(np.testing.assert_array_equal, got_s.cache, want_s.cache)
+    assert np.any(np.asarray(want_r) != 0) or f == 0.0
+  # the factor really multiplies (not a no-op), the tail included
+  np.testing.assert_allclose(reward(imit.set_reward_factor(state, -2.0)),
+                             -2.0 * np.asarray(reward(state)), rtol=1e-6)
+
+
+@pytest.mark.parametrize("factors,message", [
+    ((), "at least one factor"),
+    ((1.0, float("nan")), "finite"),
+    ((1.0, float("inf")), "finite"),
+    ((True,), "finite real numbers"),
+    (("1",), "finite real numbers"),
+    ("1,0", "sequence of numbers"),
+])
+def test_bad_reward_factors_are_refused(pendulum_demos, factors, message):
+  with pytest.raises(ConfigError, match=message):
+    train.train(tiny(pendulum_demos), reward_factors=factors)
+
+
+@pytest.mark.parametrize("algo", ["sac", "dac", "gail-ppo", "bc"])
+def test_reward_factors_need_swil(pendulum_demos, algo):
+  cfg = dataclasses.replace(tiny(pendulum_demos), algo=algo)
+  with pytest.raises(ConfigError, match="algo must be one of swil"):
+    train.validate(cfg, reward_factors=(1.0, -1.0))
+  with pytest.raises(ConfigError, match="algo must be one of swil"):
+    train.train(cfg, reward_factors=(1.0,))   # before the env or any program is built
+
+
+def test_arms_program_equals_separate_runs_and_resumes(pendulum_demos, float64, tmp_path):
+  # relabel False: the reward is stored at collection, so the factor must already be in
+  # place for the prefill inside init.
+  cfg = tiny(pendulum_demos, total_steps=456, log_every=100, eval_every=100,
+             checkpoint_every=100)
+  cfg = dataclasses.replace(cfg, reward=dataclasses.replace(cfg.reward, relabel=False,
+                                                            offset=0.1))
+  arms = train.train(cfg, seeds=1, reward_factors=(1.0, -1.0), out_dir=str(tmp_path / "full"))
+  assert arms.eval_returns.shape == (2, 4)
+  flipped = train.train(config.with_reward_factor(cfg, -1.0), seeds=1)
+  keys = ("q_loss", "policy_loss", "reward_mean", "disc_loss", "alpha", "q_mean")
+  assert len(arms.metrics) == len(flipped.metrics) == 2
+  for ma, mf in zip(arms.metrics, flipped.metrics):
+    for k in keys:
+      assert len(ma[k + "_per_seed"]) == 2
+      np.testing.assert_allclose(ma[k + "_per_seed"][1], mf[k + "_per_seed"][0], rtol=1e-5,
+                                 atol=1e-7, err_msg=k)
+    np.testing.assert_allclose(ma["eval_return_per_seed"][1], mf["eval_return_per_seed"][0],
+                               rtol=1e-5)
+  np.testing.assert_allclose(arms.eval_returns[1], flipped.eval_returns[0], rtol=1e-5)
+  # the two arms really differ: opposite rewards from the same seed
+  last = arms.metrics[-1]
+  assert np.sign(last["reward_mean_per_seed"][0]) == -np.sign(last["reward_mean_per_seed"][1])
+  # recorded; a resumed arms run equals the uninterrupted one
+  stored = json.loads((tmp_path / "full" / "config.json").read_text())
+  assert stored["seeds"] == 1 and stored["reward_factors"] == [1.0, -1.0]
+  summary = json.loads((tmp_path / "full" / "summary.json").read_text())
+  assert summary["reward_factors"] == [1.0, -1.0]
+  assert len(summary["eval_return_mean_per_seed"]) == 2
+  assert json.loads((tmp_path / "full" / "policy.json").read_text())["seeds"] == 2
+  part = str(tmp_path / "part")
+  train.train(cfg, seeds=1, reward_factors=(1.0, -1.0), out_dir=part, stop_after_chunks=1)
+  with pytest.raises(ConfigError, match="reward_factors: stored"):
+    train.train(cfg, seeds=1, reward_factors=(1.0, 0.0), out_dir=part, resume=True)
+  resumed = train.train(cfg, seeds=1, reward_factors=(1.0, -1.0), out_dir=part, resume=True)
+  assert _strip_time(resumed.metrics) == _strip_time(arms.metrics)
+  np.testing.assert_array_equal(resumed.eval_returns, arms.eval_returns)
+  np.testing.assert_array_equal(jnp.asarray(resumed.state.imitation.factor), [1.0, -1.0])
