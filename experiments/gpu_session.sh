@@ -5,9 +5,10 @@
 #        one process per env; ALGOS, DEMOS, PRESET (fast), STEPS, CELL_S override
 #   bash experiments/gpu_session.sh imitation authors-potential-std,sac-env-reward
 #        experiments/imitation_check.py at a GPU budget (UTD, STEPS, SEEDS, EVAL_EVERY),
-#        one process per (variant, arm), all at once; ARMS (swil,zero,flipped); a variant
-#        named NAME:ARM+ARM runs only those arms (sac-env-reward:swil). Run dirs (metrics.jsonl)
-#        come back even when CELL_S cuts a run.
+#        one process per variant, all at once, its arms in ONE program (--one-program:
+#        vmapped, the same seeds); ARMS (swil,zero,flipped); a variant named NAME:ARM+ARM
+#        runs only those arms (sac-env-reward:swil). Run dirs (metrics.jsonl) come back
+#        even when CELL_S cuts a run.
 # The caller prepends the wheel install line of ../shared/gpu/README.md.
 set -u
 : "${OUT:?}"
@@ -39,12 +40,10 @@ case "$what" in
     for spec in ${1//,/ }; do
       v=${spec%%:*}; arms=${ARMS:-swil,zero,flipped}
       [[ $spec == *:* ]] && arms=${spec#*:}
-      for arm in ${arms//[,+]/ }; do
-        timeout -k 10 "${CELL_S:-540}" python3 experiments/imitation_check.py --variants "$v" \
-          --arms "$arm" --utd "${UTD:-1}" --steps "${STEPS:-300000}" --seeds "${SEEDS:-2}" \
-          --eval-every "${EVAL_EVERY:-25000}" --results /tmp/res --work /tmp/runs \
-          > "/tmp/res/logs/$v-$arm.log" 2>&1 &
-      done
+      timeout -k 10 "${CELL_S:-540}" python3 experiments/imitation_check.py --variants "$v" \
+        --arms "${arms//+/,}" --one-program --utd "${UTD:-1}" --steps "${STEPS:-300000}" \
+        --seeds "${SEEDS:-2}" --eval-every "${EVAL_EVERY:-25000}" --results /tmp/res \
+        --work /tmp/runs > "/tmp/res/logs/$v.log" 2>&1 &
     done
     wait
     tail -n 4 /tmp/res/logs/*.log

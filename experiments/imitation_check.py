@@ -8,7 +8,12 @@ Each *variant* is one SWIL configuration (VARIANTS: the authors' pipeline, and t
 pipeline with one factor changed, and our earlier defaults). Each variant runs up to
 three *arms* with the same seeds: "swil" (the reward as configured), "zero" (reward x 0:
 SAC's entropy bonus alone) and "flipped" (reward x -1). An arm is one `train()` call
-with `--seeds` seeds vmapped; arms run one after the other in this process.
+with `--seeds` seeds vmapped; arms run one after the other in this process. With
+`--one-program`, a SWIL variant's arms (those whose cell JSON is missing) run as ONE
+`train(cfg, seeds=S, reward_factors=...)` call instead (runs a * S + j: arm a, seed j, the
+same seeds in every arm; run dir `<work>/<env>_<variant>_<arm>+<arm>...<tag>`), and its
+per-seed arrays are split back into the same per-arm cell JSONs (wall_seconds: the arm's
+share of the program's wall time; train_seconds: the whole program's).
 
 Benchmark (fixed budget, this 2-core CPU): hopper on MJX from `data/hopper` (1 demo),
 the `cpu` preset (16 envs, UTD 0.25, batch 256, learning_starts 2000, 4 eval episodes)
@@ -23,6 +28,7 @@ experiments/results/imitation_ablation.md, the table of every variant's swil arm
 Pass criteria (issue 13): swil mean normalized >= 0.70 and both controls <= 0.40.
 """
 import argparse
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -101,6 +107,86 @@ def variant_config(env: str, variant: str, arm: str, a: argparse.Namespace):
   cfg = common.train.config_from_dict(common.train._merge(merged, {**base, **budget}))
   # the whole SWIL reward (offset included) is multiplied by the arm's factor
   return config.with_reward_factor(cfg, ARMS[arm])
+
+
+def _split_line(line: dict, lo: int, hi: int) -> dict:
+  """One metrics line of an arms program cut to runs [lo, hi): per-seed lists sliced,
+  their means recomputed (k_per_seed -> k or k_mean)."""
+  out = dict(line)
+  for k, v in line.items():
+    if k.endswith("_per_seed") and isinstance(v, list):
+      out[k] = v[lo:hi]
+      base = k[: -len("_per_seed")]
+      for mean_key in (base, base + "_mean"):
+        if mean_key in line:
+          out[mean_key] = float(np.mean(v[lo:hi]))
+  return out
+
+
+def run_arms_program(env: str, variant: str, arms: list[str], a: argparse.Namespace,
+                     cells: Path, work: Path) -> None:
+  """The missing arms of a SWIL variant in one train() call, written as per-arm cells."""
+  tag = budget_tag(a)
+  todo = [arm for arm in arms
+          if not common.result_path(cells, cell_name(env, variant, arm, tag)).exists()]
+  for arm in sorted(set(arms) - set(todo), key=arms.index):
+    print(f"[skip] {cell_name(env, variant, arm, tag)}: its JSON exists", flush=True)
+  if not todo:
+    return
+  cfg = variant_config(env, variant, "swil", a)   # factor 1: the variant as configured
+  factors = [ARMS[arm] for arm in todo]
+  name = f"{env}_{variant}_{'+'.join(todo)}{tag}"
+  run_dir = work / name
+  resume = (run_dir / "config.json").exists()
+  print(f"[run] {name} seeds={a.seeds} reward_factors={factors} resume={resume}", flush=True)
+  t0 = time.time()
+  result = common.train.train(cfg, seeds=a.seeds, reward_factors=factors, out_dir=str(run_dir),
+                              resume=resume, progress=True)
+  wall = time.time() - t0
+  summary = json.loads((run_dir / "summary.json").read_text())
+  stored = json.loads((run_dir / "config.json").read_text())
+  lines = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
+  s = a.seeds
+  for i, arm in enumerate(todo):
+    lo, hi = i * s, (i + 1) * s
+    arm_cfg = config.with_reward_factor(cfg, ARMS[arm])
+    returns = result.eval_returns[lo:hi].mean(axis=1)
+    norm = result.normalized_return[lo:hi] if result.normalized_return is not None else None
+    arm_lines = [_split_line(m, lo, hi) for m in lines]
+    cell = cell_name(env, variant, arm, tag)
+    record = {
+        "name": cell, "env": cfg.env.name, "algo": cfg.algo, "num_demos": cfg.num_demos,
+        "subsample": cfg.subsample, "seeds": s, "env_steps": summary["env_steps"],
+        "return_mean": float(returns.mean()), "return_std": float(returns.std()),
+        "return_per_seed": returns.tolist(), "expert_return": summary["expert_return"],
+        "normalized_mean": float(norm.mean()) if norm is not None else None,
+        "normalized_std": float(norm.std()) if norm is not None else None,
+        "normalized_per_seed": norm.tolist() if norm is not None else None,
+        "paper_normalized": common.PAPER_NORMALIZED.get(cfg.env.name),
+        "wall_seconds": wall / len(todo), "init_seconds": summary["init_seconds"],
+        "chunk_compile_seconds": summary["chunk_compile_seconds"],
+        "train_seconds": summary["train_seconds"],
+        "curve": [{"env_steps": m["env_steps"],
+                   "eval_return_per_seed": m["eval_return_per_seed"],
+                   "normalized_per_seed": m.get("normalized_return_per_seed"),
+                   "reward_mean": m.get("reward_mean"), "disc_loss": m.get("disc_loss")}
+                  for m in arm_lines if "eval_return_per_seed" in m],
+        "config": dataclasses.asdict(arm_cfg), **common.provenance(),
+        "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "variant": variant, "arm": arm, "budget": tag,
+        "one_program": {"run": name, "arms": todo, "reward_factors": factors,
+                        "runs": [lo, hi], "wall_seconds": wall},
+    }
+    keep = cells / "runs" / cell
+    keep.mkdir(parents=True, exist_ok=True)
+    fileio.atomic_write(keep / "config.json", json.dumps(
+        dict(stored, config=dataclasses.asdict(arm_cfg), one_program=record["one_program"]),
+        indent=2))
+    fileio.atomic_write(keep / "metrics.jsonl", "".join(json.dumps(m) + "\n" for m in arm_lines))
+    fileio.atomic_write(keep / "summary.json", json.dumps(_split_line(summary, lo, hi), indent=2))
+    fileio.atomic_write(common.result_path(cells, cell), json.dumps(record, indent=2))
+    print(f"[done] {cell}: return {record['return_mean']:.1f} +/- {record['return_std']:.1f}, "
+          f"normalized {record['normalized_mean']} (one program, {wall:.0f}s)", flush=True)
 
 
 def budget_tag(a: argparse.Namespace) -> str:
@@ -259,6 +345,9 @@ def main() -> None:
   p.add_argument("--results", default="experiments/results")
   p.add_argument("--work", default="runs/imitation")
   p.add_argument("--render-only", action="store_true")
+  p.add_argument("--one-program", action="store_true",
+                 help="run a SWIL variant's arms in one train() call (reward_factors), "
+                      "vmapped with the same seeds; other algorithms run arm by arm")
   a = p.parse_args()
   root = Path(a.results)
   cells = root / "imitation"
@@ -274,6 +363,11 @@ def main() -> None:
   t0 = time.time()
   if not a.render_only:
     for v in variants:
+      if a.one_program and variant_config(a.env, v, "swil", a).algo == "swil":
+        run_arms_program(a.env, v, arms, a, cells, Path(a.work))
+        write_summary(root, cells, a.env, v, a)
+        render_table(root, cells, a.env)
+        continue
       for arm in arms:
         cfg = variant_config(a.env, v, arm, a)
         common.run_cell(cell_name(a.env, v, arm, budget_tag(a)), cfg, seeds=a.seeds,
