@@ -15,7 +15,7 @@ the defaults 0.17 / 0.18, zeroed 0.16 / 0.27, flipped 0.15 / 0.25.
 
 SWIL's own check (`probe.swil_check_config`: 9000 env steps, the Kantorovich-potential
 reward on the state space): SWIL reaches SWIL_CHECK, and the same run with its reward
-zeroed or sign-flipped does not. Measured (CPU, 2 seeds): 1.06 / 0.99; zeroed 0.43 / 0.07,
+zeroed or sign-flipped does not (the three arms as one vmapped program). Measured (CPU, 2 seeds): 1.06 / 0.99; zeroed 0.43 / 0.07,
 flipped 0.02 / 0.02 (experiments/probe_check.py writes them to
 experiments/results/probe_check_point_goal_cpu.json).
 """
@@ -64,12 +64,25 @@ def test_swil_passes_the_check(goal_demos):
   assert norm.mean() >= CHECK, norm
 
 
-def test_swil_potential_reward_passes_its_check(goal_demos):
-  norm = normalized(probe.swil_check_config(goal_demos))
+ARMS = {"swil": 1.0, "zeroed": 0.0, "flipped": -1.0}
+
+
+@pytest.fixture(scope="module")
+def swil_check_arms(goal_demos) -> dict[str, np.ndarray]:
+  """SWIL's check and its two controls in ONE program (train(reward_factors=...)): the same
+  2 seeds per arm, the reward as configured, zeroed and sign-flipped; {arm: [2] normalized}."""
+  r = train.train(probe.swil_check_config(goal_demos), seeds=2,
+                  reward_factors=tuple(ARMS.values()))
+  assert r.normalized_return is not None and r.normalized_return.shape == (2 * len(ARMS),)
+  return {arm: r.normalized_return[2 * a: 2 * a + 2] for a, arm in enumerate(ARMS)}
+
+
+def test_swil_potential_reward_passes_its_check(swil_check_arms):
+  norm = swil_check_arms["swil"]
   assert norm.mean() >= SWIL_CHECK, norm
 
 
-@pytest.mark.parametrize("scale", [0.0, -1.0], ids=["zeroed", "flipped"])
-def test_swil_potential_reward_zeroed_or_flipped_fails_its_check(goal_demos, scale):
-  norm = normalized(with_scale(probe.swil_check_config(goal_demos), scale))
+@pytest.mark.parametrize("arm", ["zeroed", "flipped"])
+def test_swil_potential_reward_zeroed_or_flipped_fails_its_check(swil_check_arms, arm):
+  norm = swil_check_arms[arm]
   assert norm.mean() < SWIL_CHECK, norm
