@@ -421,8 +421,3 @@ def load_expert_policy(directory: PathLike) -> LoadedPolicy:
     return dist.mode(logits)
 
   return LoadedPolicy(act=act, spec=spec, params=params, info=info)
-
-
-# The old name, the same as that of `swil_jax.policy.load_policy` (which loads a training
-# run's SAC policy); kept so that callers written against it keep working.
-load_policy = load_expert_policy
