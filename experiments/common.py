@@ -24,6 +24,7 @@ from typing import Any, Callable, Iterable, Optional
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import jax  # noqa: E402
+import numpy as np  # noqa: E402
 
 from swil_jax import fileio, train  # noqa: E402
 from swil_jax.config import TrainConfig  # noqa: E402
@@ -61,6 +62,34 @@ def result_path(results: Path, name: str) -> Path:
   return results / f"{name}.json"
 
 
+def cell_record(name: str, cfg: TrainConfig, *, seeds: int, summary: dict,
+                eval_returns: np.ndarray, normalized: Optional[np.ndarray],
+                metrics: list[dict], wall: float) -> dict:
+  """A cell's result record: final returns [seeds, episodes] and normalized [seeds], the
+  eval curve of `metrics` (metrics.jsonl lines), timings of `summary`, config, provenance."""
+  returns = eval_returns.mean(axis=1)
+  return {
+      "name": name, "env": cfg.env.name, "algo": cfg.algo, "num_demos": cfg.num_demos,
+      "subsample": cfg.subsample, "seeds": seeds, "env_steps": summary["env_steps"],
+      "return_mean": float(returns.mean()), "return_std": float(returns.std()),
+      "return_per_seed": returns.tolist(),
+      "expert_return": summary["expert_return"],
+      "normalized_mean": float(normalized.mean()) if normalized is not None else None,
+      "normalized_std": float(normalized.std()) if normalized is not None else None,
+      "normalized_per_seed": normalized.tolist() if normalized is not None else None,
+      "paper_normalized": PAPER_NORMALIZED.get(cfg.env.name) if cfg.algo == "swil" else None,
+      "wall_seconds": wall, "init_seconds": summary["init_seconds"],
+      "chunk_compile_seconds": summary["chunk_compile_seconds"],
+      "train_seconds": summary["train_seconds"],
+      "curve": [{"env_steps": m["env_steps"], "eval_return_per_seed": m["eval_return_per_seed"],
+                 "normalized_per_seed": m.get("normalized_return_per_seed"),
+                 "reward_mean": m.get("reward_mean"), "disc_loss": m.get("disc_loss")}
+                for m in metrics if "eval_return_per_seed" in m],
+      "config": dataclasses.asdict(cfg), **provenance(),
+      "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
+  }
+
+
 def run_cell(name: str, cfg: TrainConfig, *, seeds: int, results: Path,
              work: Path, extra: Optional[dict] = None) -> Optional[dict]:
   """Trains one cell unless its JSON exists; returns the result record."""
@@ -75,30 +104,9 @@ def run_cell(name: str, cfg: TrainConfig, *, seeds: int, results: Path,
   result = train.train(cfg, seeds=seeds, out_dir=str(run_dir), resume=resume, progress=True)
   wall = time.time() - t0
   summary = json.loads((run_dir / "summary.json").read_text())
-  returns = result.eval_returns.mean(axis=1)
-  record = {
-      "name": name, "env": cfg.env.name, "algo": cfg.algo, "num_demos": cfg.num_demos,
-      "subsample": cfg.subsample, "seeds": seeds, "env_steps": summary["env_steps"],
-      "return_mean": float(returns.mean()), "return_std": float(returns.std()),
-      "return_per_seed": returns.tolist(),
-      "expert_return": summary["expert_return"],
-      "normalized_mean": (float(result.normalized_return.mean())
-                          if result.normalized_return is not None else None),
-      "normalized_std": (float(result.normalized_return.std())
-                         if result.normalized_return is not None else None),
-      "normalized_per_seed": (result.normalized_return.tolist()
-                              if result.normalized_return is not None else None),
-      "paper_normalized": PAPER_NORMALIZED.get(cfg.env.name) if cfg.algo == "swil" else None,
-      "wall_seconds": wall, "init_seconds": summary["init_seconds"],
-      "chunk_compile_seconds": summary["chunk_compile_seconds"],
-      "train_seconds": summary["train_seconds"],
-      "curve": [{"env_steps": m["env_steps"], "eval_return_per_seed": m["eval_return_per_seed"],
-                 "normalized_per_seed": m.get("normalized_return_per_seed"),
-                 "reward_mean": m.get("reward_mean"), "disc_loss": m.get("disc_loss")}
-                for m in result.metrics if "eval_return_per_seed" in m],
-      "config": dataclasses.asdict(cfg), **provenance(),
-      "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
-  }
+  record = cell_record(name, cfg, seeds=seeds, summary=summary,
+                       eval_returns=result.eval_returns, normalized=result.normalized_return,
+                       metrics=result.metrics, wall=wall)
   record.update(extra or {})
   results.mkdir(parents=True, exist_ok=True)
   keep = results / "runs" / name

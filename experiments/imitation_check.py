@@ -150,33 +150,17 @@ def run_arms_program(env: str, variant: str, arms: list[str], a: argparse.Namesp
   for i, arm in enumerate(todo):
     lo, hi = i * s, (i + 1) * s
     arm_cfg = config.with_reward_factor(cfg, ARMS[arm])
-    returns = result.eval_returns[lo:hi].mean(axis=1)
     norm = result.normalized_return[lo:hi] if result.normalized_return is not None else None
     arm_lines = [_split_line(m, lo, hi) for m in lines]
     cell = cell_name(env, variant, arm, tag)
-    record = {
-        "name": cell, "env": cfg.env.name, "algo": cfg.algo, "num_demos": cfg.num_demos,
-        "subsample": cfg.subsample, "seeds": s, "env_steps": summary["env_steps"],
-        "return_mean": float(returns.mean()), "return_std": float(returns.std()),
-        "return_per_seed": returns.tolist(), "expert_return": summary["expert_return"],
-        "normalized_mean": float(norm.mean()) if norm is not None else None,
-        "normalized_std": float(norm.std()) if norm is not None else None,
-        "normalized_per_seed": norm.tolist() if norm is not None else None,
-        "paper_normalized": common.PAPER_NORMALIZED.get(cfg.env.name),
-        "wall_seconds": wall / len(todo), "init_seconds": summary["init_seconds"],
-        "chunk_compile_seconds": summary["chunk_compile_seconds"],
-        "train_seconds": summary["train_seconds"],
-        "curve": [{"env_steps": m["env_steps"],
-                   "eval_return_per_seed": m["eval_return_per_seed"],
-                   "normalized_per_seed": m.get("normalized_return_per_seed"),
-                   "reward_mean": m.get("reward_mean"), "disc_loss": m.get("disc_loss")}
-                  for m in arm_lines if "eval_return_per_seed" in m],
-        "config": dataclasses.asdict(arm_cfg), **common.provenance(),
-        "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
+    record = common.cell_record(cell, arm_cfg, seeds=s, summary=summary,
+                                eval_returns=result.eval_returns[lo:hi], normalized=norm,
+                                metrics=arm_lines, wall=wall / len(todo))
+    record.update({
         "variant": variant, "arm": arm, "budget": tag,
         "one_program": {"run": name, "arms": todo, "reward_factors": factors,
                         "runs": [lo, hi], "wall_seconds": wall},
-    }
+    })
     keep = cells / "runs" / cell
     keep.mkdir(parents=True, exist_ok=True)
     fileio.atomic_write(keep / "config.json", json.dumps(
