@@ -1,13 +1,16 @@
 """The point_goal learning check (tests/test_learning_check.py) as a benchmark with JSON.
 
   python experiments/probe_check.py
+  python experiments/probe_check.py --one-program   # SWIL's own check as the test runs it
 
 Arms, same 2 seeds, `swil_jax.probe.check_config` (2256 env steps): "sac" (ground-truth
 reward: the positive control), "swil" (the defaults), "zero" (SWIL reward x 0) and
 "flipped" (x -1); and SWIL's own check, `probe.swil_check_config` (9000 env steps, the
 potential reward on X = S): "potential", "potential-zero", "potential-flipped". Writes experiments/results/probe_check_point_goal_<platform>.json with
 the final normalized return per seed (eval / demo return) and whether each arm reaches
-the check's 0.45.
+the check's 0.45. `--one-program`: only SWIL's own check and its two controls, as ONE
+vmapped program (`train(reward_factors=(1, 0, -1))`, what tests/test_learning_check.py runs),
+into probe_check_point_goal_<platform>_one_program.json.
 """
 import dataclasses
 import json
@@ -33,10 +36,34 @@ THRESHOLD = {"check": CHECK, "swil_check": SWIL_CHECK}
 BUILD = {"check": probe.check_config, "swil_check": probe.swil_check_config}
 
 
+def one_program(demos: str, out: dict) -> None:
+  """The potential arms as one train(reward_factors=...) call; fills out["arms"]."""
+  arms = [a for a, (which, _, _) in ARMS.items() if which == "swil_check"]
+  cfg = probe.swil_check_config(demos)
+  t0 = time.time()
+  r = train.train(cfg, seeds=2, reward_factors=tuple(ARMS[a][2] for a in arms))
+  for i, arm in enumerate(arms):
+    norm = r.normalized_return[2 * i: 2 * i + 2].tolist()
+    out["arms"][arm] = {"config": "swil_check", "env_steps": cfg.total_steps,
+                        "reward_factor": ARMS[arm][2], "normalized_per_seed": norm,
+                        "normalized_mean": sum(norm) / 2, "passes": sum(norm) / 2 >= SWIL_CHECK,
+                        "threshold": SWIL_CHECK}
+    print(arm, norm, flush=True)
+  out["wall_seconds"] = time.time() - t0
+
+
 def main() -> None:
   demos = probe.save_goal_demos(Path(tempfile.mkdtemp()) / "point_goal")
   out = {"env": probe.NAME, "check": CHECK, "swil_check": SWIL_CHECK, "seeds": 2, "arms": {},
          **provenance()}
+  if "--one-program" in sys.argv[1:]:
+    one_program(demos, out)
+    out["swil_check_config"] = dataclasses.asdict(probe.swil_check_config(demos))
+    path = (Path(__file__).resolve().parent / "results"
+            / f"probe_check_{probe.NAME}_{out['platform']}_one_program.json")
+    fileio.atomic_write(path, json.dumps(out, indent=2))
+    print(path)
+    return
   for arm, (which, algo, m) in ARMS.items():
     cfg = config.with_reward_factor(BUILD[which](demos, algo=algo), m)
     t0 = time.time()
