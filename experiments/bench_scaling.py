@@ -61,6 +61,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from swil_jax import demos as demos_lib  # noqa: E402
 from swil_jax import rollout, runlog, sharding, train  # noqa: E402
+from swil_jax.learners import offpolicy  # noqa: E402
 from swil_jax.rewards import registry  # noqa: E402
 from swil_jax.config import DiscConfig, EnvConfig, RewardConfig, SACConfig, TrainConfig  # noqa: E402
 from swil_jax.types import Transition  # noqa: E402
@@ -176,7 +177,8 @@ def main(args: argparse.Namespace) -> dict:
                "at every device count; it is NOT a scaling measurement.") if forced else None,
       "host_cpus": os.cpu_count(), "versions": runlog.package_versions(PACKAGES),
       "args": vars(args), "config": dataclasses.asdict(cfg),
-      "schedule": dataclasses.asdict(train.make_schedule(cfg, imit.uses_updates)),
+      "schedule": dataclasses.asdict(offpolicy.make_schedule(cfg, imit.uses_updates)),
+      "offpolicy_sizes": dataclasses.asdict(offpolicy.make_sizes(cfg, imit.uses_updates)),
       "seeds": [], "envs": [],
   }
   for n in counts:

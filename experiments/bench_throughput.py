@@ -79,7 +79,8 @@ def time_ours(cfg: TrainConfig, env, seeds: int, repeats: int) -> dict:
           "median_chunk_seconds": med, "env_steps_per_sec_per_seed": steps / med,
           "env_steps_per_sec_all_seeds": steps * seeds / med,
           "init_seconds": t_init, "compile_seconds": t_compile,
-          "grad_updates_per_iteration": pipe.schedule.grad_updates}
+          "grad_updates_per_iteration":
+              offpolicy.make_sizes(cfg, imit.uses_updates).sac_updates_per_iter}
 
 
 def time_brax(env_name: str, backend: str, num_envs: int, batch: int, updates: int,

@@ -2,13 +2,13 @@
 
 A learner (swil_jax/learners/: offpolicy.py, the SAC scan; ppo.py; bc.py) builds
 a `Pipeline` for ONE seed: pure `init`, `chunk` and `evaluate` functions plus the static
-`Schedule` the host loop (swil_jax/train.py) iterates. swil_jax/sharding.py vmaps and
+`Schedule` the host loop (swil_jax/train.py) iterates (a learner's own loop sizes,
+envs and updates per iteration, stay in its module). swil_jax/sharding.py vmaps and
 jits it over seeds and places it on devices; a learner that supports env sharding reads
 its shard of the mesh through `ShardAxis`. Nothing here imports another swil_jax stage
 but the records they carry (docs/architecture.md).
 """
 import dataclasses
-import math
 from typing import Any, Callable, NamedTuple, Optional
 
 import flax
@@ -35,32 +35,32 @@ class TrainState:
 
 @dataclasses.dataclass(frozen=True)
 class Schedule:
-  """Static loop sizes derived from a TrainConfig (swil_jax/learners/offpolicy.py docstring).
+  """The host loop's contract: how many chunks to run and what happens between them.
 
-  The host loop reads num_chunks, chunk_env_steps, eval_every_chunks,
-  checkpoint_every_chunks and total_env_steps; the other fields are the off-policy
-  learner's (PPO and BC fill them with their own meaning, see their make_pipeline).
+  swil_jax/train.py runs `num_chunks` calls of a Pipeline's `chunk`, evaluates every
+  `eval_every_chunks` and checkpoints every `checkpoint_every_chunks` of them. Every
+  learner builds one from its own loop sizes (offpolicy.OffPolicySizes, ppo.PPOSizes,
+  bc.BCSizes), which stay inside the learner's module.
+
+  Attributes:
+    num_chunks: chunks of a whole run.
+    chunk_env_steps: env steps of one chunk, all envs of one seed (0 for BC, which
+      takes none); the throughput (steps_per_sec) and divergence messages count these.
+    prefill_env_steps: env steps `init` takes before the first chunk (the off-policy
+      learner's random-action prefill; 0 for the others).
+    eval_every_chunks: evaluate after every this many chunks (and after the last).
+    checkpoint_every_chunks: checkpoint after every this many chunks (and after the
+      last); 0: never, see `checkpoint_chunks`.
   """
-  num_envs: int
-  grad_updates: int          # G, SAC updates per iteration
-  iters_per_period: int      # P
-  disc_updates: int          # D, per period
-  prefill_iters: int
-  periods_per_chunk: int
   num_chunks: int
+  chunk_env_steps: int
+  prefill_env_steps: int
   eval_every_chunks: int
   checkpoint_every_chunks: int
 
   @property
-  def chunk_env_steps(self) -> int:
-    return self.periods_per_chunk * self.iters_per_period * self.num_envs
-
-  @property
-  def prefill_env_steps(self) -> int:
-    return self.prefill_iters * self.num_envs
-
-  @property
   def total_env_steps(self) -> int:
+    """Env steps of a whole run, prefill included (the progress bar's total)."""
     return self.prefill_env_steps + self.num_chunks * self.chunk_env_steps
 
 
@@ -69,24 +69,9 @@ def checkpoint_chunks(checkpoint_every: int, chunk_steps: int) -> int:
   return max(1, round(checkpoint_every / chunk_steps)) if checkpoint_every else 0
 
 
-def make_schedule(cfg: TrainConfig, uses_updates: bool = True) -> Schedule:
-  """The off-policy learner's loop sizes (uses_updates: the reward's, see rewards.interface)."""
-  e = cfg.num_envs
-  g = max(1, round(e * cfg.utd_ratio))
-  if uses_updates:
-    p = max(1, round(cfg.disc.update_every / e))
-    d = max(1, round(p * e / cfg.disc.update_every))
-  else:
-    p, d = 1, 0
-  period_steps = p * e
-  per_chunk = max(1, round(cfg.log_every / period_steps))
-  chunk_steps = per_chunk * period_steps
-  prefill = math.ceil(cfg.learning_starts / e)
-  chunks = max(1, math.ceil((cfg.total_steps - prefill * e) / chunk_steps))
-  return Schedule(num_envs=e, grad_updates=g, iters_per_period=p, disc_updates=d,
-                  prefill_iters=prefill, periods_per_chunk=per_chunk, num_chunks=chunks,
-                  eval_every_chunks=max(1, round(cfg.eval_every / chunk_steps)),
-                  checkpoint_every_chunks=checkpoint_chunks(cfg.checkpoint_every, chunk_steps))
+def eval_chunks(eval_every: int, chunk_steps: int) -> int:
+  """Chunks between evaluations, at least 1 (`eval_every` counted as `chunk_steps` is)."""
+  return max(1, round(eval_every / chunk_steps))
 
 
 class RunInit(NamedTuple):

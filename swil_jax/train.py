@@ -32,9 +32,9 @@ from swil_jax.rewards import registry
 from swil_jax.config import (  # noqa: F401
     PRESETS, ConfigError, TrainConfig, config_from_dict)
 from swil_jax.config import merge as _merge  # noqa: F401
-from swil_jax.learners.offpolicy import make_train  # noqa: F401
+from swil_jax.learners.offpolicy import make_schedule, make_train  # noqa: F401
 from swil_jax.pipeline import (  # noqa: F401
-    Pipeline, RunInit, Schedule, TrainState, checkpoint_chunks, make_schedule)
+    Pipeline, RunInit, Schedule, TrainState, checkpoint_chunks)
 from swil_jax.sharding import compile_pipeline  # noqa: F401
 from swil_jax.types import Transition
 

@@ -128,9 +128,12 @@ def test_gail_ppo_pipeline_runs_with_finite_metrics(pendulum_demos):
   # (Evaluation is left to the slow test: its compile alone takes ~20 s here.)
   pipe, state, lines = _run(cfg, pcfg, pendulum_demos, evaluate=False)
   s = pipe.schedule
+  sizes = ppo.make_sizes(cfg, True, pcfg)
   # 4 envs x 8 steps = 32 per iteration, 2 iterations per 64-step chunk, 2 chunks;
   # round(32 / disc.update_every = 100) = 0 -> at least 1 discriminator update.
-  assert (s.chunk_env_steps, s.num_chunks, s.disc_updates, s.grad_updates) == (64, 2, 1, 4)
+  assert (s.chunk_env_steps, s.num_chunks, s.prefill_env_steps) == (64, 2, 0)
+  assert (sizes.rollout_size, sizes.iters_per_chunk, sizes.disc_updates_per_iter,
+          sizes.sgd_steps_per_iter, sizes.minibatch_size) == (32, 2, 1, 4, 16)
   assert int(state.env_steps[0]) == 128
   for m, _ in lines:
     for k, v in m.items():

@@ -274,7 +274,7 @@ result = dict(metric_keys=sorted(metrics[0]),
         (state.sac, state.imitation, jax.random.key_data(state.key), state.env_steps, metrics))),
     env_spec=list(state.env_state.obs.sharding.spec), obs_shape=list(state.env_state.obs.shape),
     replay_shape=list(state.replay.data.observation.shape),
-    disc_updates=pipe.schedule.disc_updates, returns=returns.tolist(),
+    disc_updates=offpolicy.make_sizes(cfg, imit.uses_updates).disc_updates_per_period, returns=returns.tolist(),
     shards_differ=bool(not np.array_equal(np.asarray(state.replay.data.observation)[:, 0],
                                           np.asarray(state.replay.data.observation)[:, 1])))
 # A host copy put back into the layout (what resuming from a checkpoint does) gives

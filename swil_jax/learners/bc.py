@@ -14,9 +14,11 @@ updating afterwards.
 
 `make_pipeline` runs BC under the trainer (`--algo bc`): BC takes no env steps, so the
 state's `env_steps` stays 0 and the metrics report `bc_steps` (gradient steps so far);
-the schedule has `num_envs = 0`, hence 0 env steps per chunk. Evaluation is the
-trainer's usual deterministic rollout.
+its `pipeline.Schedule` (`make_schedule`) has 0 env steps per chunk, and a chunk is
+`BCSizes.steps_per_chunk` gradient steps. Evaluation is the trainer's usual
+deterministic rollout.
 """
+import dataclasses
 import math
 from typing import Any
 
@@ -32,7 +34,7 @@ from swil_jax import rollout
 from swil_jax import sac as sac_lib
 from swil_jax.rewards.interface import ImitationReward
 from swil_jax.pipeline import (Pipeline, Schedule, checkpoint_chunks, count_nonfinite,
-                               evaluate_deterministic)
+                               eval_chunks, evaluate_deterministic)
 from swil_jax.types import Metrics, Transition
 
 
@@ -41,6 +43,35 @@ def bc_config(cfg: Any) -> BCConfig:
   bcfg = getattr(cfg, "bc", None) or BCConfig()
   config.check_bc(bcfg)
   return bcfg
+
+
+@dataclasses.dataclass(frozen=True)
+class BCSizes:
+  """BC's static loop sizes, from `make_sizes`.
+
+  Attributes:
+    steps_per_chunk: gradient steps of one chunk (one `lax.scan`).
+    batch_size: demo transitions per gradient step (sampled with replacement).
+  """
+  steps_per_chunk: int
+  batch_size: int
+
+
+def make_sizes(cfg: Any, bc_cfg: BCConfig | None = None) -> BCSizes:
+  """BC's loop sizes (bc_cfg: overrides `bc_config(cfg)`)."""
+  bcfg = bc_cfg or bc_config(cfg)
+  return BCSizes(steps_per_chunk=bcfg.steps_per_chunk, batch_size=bcfg.batch_size)
+
+
+def make_schedule(cfg: Any, bc_cfg: BCConfig | None = None) -> Schedule:
+  """The host loop's Schedule of `make_pipeline(cfg, ...)`: num_steps / steps_per_chunk
+  chunks (rounded up) of 0 env steps; eval_every and checkpoint_every count gradient
+  steps."""
+  bcfg = bc_cfg or bc_config(cfg)
+  steps = make_sizes(cfg, bcfg).steps_per_chunk
+  return Schedule(num_chunks=math.ceil(bcfg.num_steps / steps), chunk_env_steps=0,
+                  prefill_env_steps=0, eval_every_chunks=eval_chunks(cfg.eval_every, steps),
+                  checkpoint_every_chunks=checkpoint_chunks(cfg.checkpoint_every, steps))
 
 
 def bc_loss(nets: sac_lib.SACNetworks, sac_state: sac_lib.SACState, policy_params: Any,
@@ -162,12 +193,7 @@ def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: ImitationReward, *,
   config.check_bc(bcfg)
   nets = sac_lib.make_networks(rollout.obs_size(env), rollout.action_size(env), cfg.sac)
   optimizer = optax.adam(bcfg.learning_rate)
-  chunks = math.ceil(bcfg.num_steps / bcfg.steps_per_chunk)
-  sched = Schedule(
-      num_envs=0, grad_updates=bcfg.steps_per_chunk, iters_per_period=1, disc_updates=0,
-      prefill_iters=0, periods_per_chunk=1, num_chunks=chunks,
-      eval_every_chunks=max(1, round(cfg.eval_every / bcfg.steps_per_chunk)),
-      checkpoint_every_chunks=checkpoint_chunks(cfg.checkpoint_every, bcfg.steps_per_chunk))
+  sizes = make_sizes(cfg, bcfg)
 
   def init(key: jax.Array, expert: Transition) -> BCState:
     k_sac, key = jax.random.split(key)
@@ -180,16 +206,16 @@ def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: ImitationReward, *,
   def chunk(state: BCState, expert: Transition) -> tuple[BCState, dict]:
     def bc_step(carry, k):
       sac_state, opt_state = carry
-      batch = demos_lib.sample_expert(expert, k, bcfg.batch_size)
+      batch = demos_lib.sample_expert(expert, k, sizes.batch_size)
       sac_state, opt_state, m = bc_update(nets, sac_state, opt_state, optimizer, batch,
                                           loss=bcfg.loss)
       return (sac_state, opt_state), m
 
     key, k_chunk = jax.random.split(state.key)
     (sac_state, opt_state), ms = jax.lax.scan(
-        bc_step, (state.sac, state.opt_state), jax.random.split(k_chunk, bcfg.steps_per_chunk))
+        bc_step, (state.sac, state.opt_state), jax.random.split(k_chunk, sizes.steps_per_chunk))
     state = state.replace(sac=sac_state, opt_state=opt_state, key=key,
-                          bc_steps=state.bc_steps + bcfg.steps_per_chunk)
+                          bc_steps=state.bc_steps + sizes.steps_per_chunk)
     m = {k: jnp.mean(v) for k, v in ms.items()}
     m["bc_steps"] = state.bc_steps.astype(jnp.float32)
     m["nonfinite_params"] = count_nonfinite(sac_state.policy_params)
@@ -198,4 +224,4 @@ def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: ImitationReward, *,
   def evaluate(state: BCState, key: jax.Array) -> jax.Array:
     return evaluate_deterministic(nets, state.sac, eval_env, cfg, key)
 
-  return Pipeline(init=init, chunk=chunk, evaluate=evaluate, schedule=sched)
+  return Pipeline(init=init, chunk=chunk, evaluate=evaluate, schedule=make_schedule(cfg, bcfg))

@@ -10,8 +10,12 @@ periods covering `log_every` env steps; it is the one jitted (and seed-vmapped)
 training function. The host loop (swil_jax/train.py) only logs, evaluates and
 checkpoints between chunks. Before the first chunk, a prefill scan fills the buffer
 with `learning_starts` uniformly random actions, then runs one period's discriminator
-updates so that the reward has atoms.
+updates so that the reward has atoms. `OffPolicySizes` holds these loop sizes
+(`make_sizes`); the host loop sees only the `pipeline.Schedule` made from them
+(`make_schedule`).
 """
+import dataclasses
+import math
 from typing import Any, Optional
 
 import jax
@@ -23,9 +27,68 @@ from swil_jax import rollout
 from swil_jax import sac as sac_lib
 from swil_jax.config import TrainConfig
 from swil_jax.rewards.interface import ImitationReward, PolicyContext
-from swil_jax.pipeline import (Pipeline, RunInit, ShardAxis, TrainState, count_nonfinite,
-                               make_schedule)
+from swil_jax.pipeline import (Pipeline, RunInit, Schedule, ShardAxis, TrainState,
+                               checkpoint_chunks, count_nonfinite, eval_chunks)
 from swil_jax.types import Transition
+
+
+@dataclasses.dataclass(frozen=True)
+class OffPolicySizes:
+  """The off-policy learner's static loop sizes (module docstring), from `make_sizes`.
+
+  Attributes:
+    num_envs: E, envs stepped together; one iteration takes E env steps.
+    sac_updates_per_iter: G = round(E * utd_ratio), SAC updates after each iteration.
+    iters_per_period: P, iterations of one period.
+    disc_updates_per_period: D, imitation (projection-net/discriminator) updates at the
+      end of each period (and once after the prefill); 0 for a reward that makes none.
+    prefill_iters: random-action iterations of `init` (learning_starts / E, rounded up).
+    periods_per_chunk: periods of one chunk (log_every / (P E), rounded).
+  """
+  num_envs: int
+  sac_updates_per_iter: int
+  iters_per_period: int
+  disc_updates_per_period: int
+  prefill_iters: int
+  periods_per_chunk: int
+
+  @property
+  def chunk_env_steps(self) -> int:
+    """Env steps of one chunk (all envs of one seed)."""
+    return self.periods_per_chunk * self.iters_per_period * self.num_envs
+
+  @property
+  def prefill_env_steps(self) -> int:
+    """Env steps of the prefill."""
+    return self.prefill_iters * self.num_envs
+
+
+def make_sizes(cfg: TrainConfig, uses_updates: bool = True) -> OffPolicySizes:
+  """The loop sizes of `cfg` (uses_updates: the reward's, see rewards.interface)."""
+  e = cfg.num_envs
+  g = max(1, round(e * cfg.utd_ratio))
+  if uses_updates:
+    p = max(1, round(cfg.disc.update_every / e))
+    d = max(1, round(p * e / cfg.disc.update_every))
+  else:
+    p, d = 1, 0
+  per_chunk = max(1, round(cfg.log_every / (p * e)))
+  return OffPolicySizes(num_envs=e, sac_updates_per_iter=g, iters_per_period=p,
+                        disc_updates_per_period=d,
+                        prefill_iters=math.ceil(cfg.learning_starts / e),
+                        periods_per_chunk=per_chunk)
+
+
+def make_schedule(cfg: TrainConfig, uses_updates: bool = True) -> Schedule:
+  """The host loop's Schedule of `make_train(cfg, ...)`: chunks up to cfg.total_steps
+  (prefill included), eval_every and checkpoint_every in chunks."""
+  sizes = make_sizes(cfg, uses_updates)
+  chunk_steps = sizes.chunk_env_steps
+  return Schedule(
+      num_chunks=max(1, math.ceil((cfg.total_steps - sizes.prefill_env_steps) / chunk_steps)),
+      chunk_env_steps=chunk_steps, prefill_env_steps=sizes.prefill_env_steps,
+      eval_every_chunks=eval_chunks(cfg.eval_every, chunk_steps),
+      checkpoint_every_chunks=checkpoint_chunks(cfg.checkpoint_every, chunk_steps))
 
 
 def _mean_metrics(m: dict) -> dict:
@@ -45,15 +108,15 @@ def make_train(cfg: TrainConfig, env: Any, eval_env: Any, imit: ImitationReward,
   """
   obs_size, action_size = rollout.obs_size(env), rollout.action_size(env)
   nets = sac_lib.make_networks(obs_size, action_size, cfg.sac)
-  sched = make_schedule(cfg, imit.uses_updates)
-  e = cfg.num_envs
+  sizes = make_sizes(cfg, imit.uses_updates)
+  e = sizes.num_envs
   # --- env-sharding hook (swil_jax/sharding.py); identities when axis_name is None.
   shard = ShardAxis(axis_name, axis_size)
   e_local = shard.local(e, "num_envs")
   batch_local = shard.local(cfg.sac.batch_size, "sac.batch_size")
   capacity = shard.local(cfg.buffer_size, "buffer_size")
   update_local = (shard.local(imit.update_batch_size, "the imitation update batch")
-                  if sched.disc_updates else 0)
+                  if sizes.disc_updates_per_period else 0)
   # ---
 
   def ctx_for(sac_state) -> PolicyContext:
@@ -86,7 +149,8 @@ def make_train(cfg: TrainConfig, env: Any, eval_env: Any, imit: ImitationReward,
       m = dict(m, reward_mean=jnp.mean(r), reward_std=jnp.std(r),
                reward_min=jnp.min(r), reward_max=jnp.max(r))
       return sac_state, m
-    sac_state, ms = jax.lax.scan(sac_step, state.sac, jax.random.split(key, sched.grad_updates))
+    sac_state, ms = jax.lax.scan(sac_step, state.sac,
+                                 jax.random.split(key, sizes.sac_updates_per_iter))
     return state.replace(sac=sac_state), _mean_metrics(ms)
 
   def disc_updates(state: TrainState, expert: Transition, key: jax.Array) -> tuple[TrainState, dict]:
@@ -97,7 +161,8 @@ def make_train(cfg: TrainConfig, env: Any, eval_env: Any, imit: ImitationReward,
       policy = shard.gather(replay_lib.sample(state.replay, shard.key(k_p), update_local))
       demo = demos_lib.sample_expert(expert, k_e, imit.update_batch_size)
       return imit.update(imit_state, policy, demo, k_u, ctx)
-    imit_state, ms = jax.lax.scan(imitation_step, state.imitation, jax.random.split(key, sched.disc_updates))
+    imit_state, ms = jax.lax.scan(imitation_step, state.imitation,
+                                  jax.random.split(key, sizes.disc_updates_per_period))
     return state.replace(imitation=imit_state), _mean_metrics(ms)
 
   def iteration(state: TrainState, _) -> tuple[TrainState, dict]:
@@ -108,9 +173,9 @@ def make_train(cfg: TrainConfig, env: Any, eval_env: Any, imit: ImitationReward,
     return state, m
 
   def period(state: TrainState, expert: Transition) -> tuple[TrainState, dict]:
-    state, ms = jax.lax.scan(iteration, state, None, length=sched.iters_per_period)
+    state, ms = jax.lax.scan(iteration, state, None, length=sizes.iters_per_period)
     m = _mean_metrics(ms)
-    if sched.disc_updates:
+    if sizes.disc_updates_per_period:
       key, k_disc = jax.random.split(state.key)
       state, md = disc_updates(state.replace(key=key), expert, k_disc)
       m.update(md)
@@ -137,15 +202,15 @@ def make_train(cfg: TrainConfig, env: Any, eval_env: Any, imit: ImitationReward,
 
     def prefill_one(s, k):
       return collect(s, k, random_actions=True)[0], None
-    state, _ = jax.lax.scan(prefill_one, state, jax.random.split(k_prefill, sched.prefill_iters))
-    if sched.disc_updates:
+    state, _ = jax.lax.scan(prefill_one, state, jax.random.split(k_prefill, sizes.prefill_iters))
+    if sizes.disc_updates_per_period:
       key, k_disc = jax.random.split(state.key)
       state, _ = disc_updates(state.replace(key=key), expert, k_disc)
     return state
 
   def chunk(state: TrainState, expert: Transition) -> tuple[TrainState, dict]:
     state, ms = jax.lax.scan(lambda s, _: period(s, expert), state, None,
-                             length=sched.periods_per_chunk)
+                             length=sizes.periods_per_chunk)
     m = _mean_metrics(ms)
     m["nonfinite_params"] = count_nonfinite((state.sac, state.imitation))
     return state, m
@@ -156,4 +221,5 @@ def make_train(cfg: TrainConfig, env: Any, eval_env: Any, imit: ImitationReward,
                                episode_length=cfg.env.episode_length)
     return returns[0] if isinstance(returns, tuple) else returns
 
-  return Pipeline(init=init, chunk=chunk, evaluate=evaluate, schedule=sched)
+  return Pipeline(init=init, chunk=chunk, evaluate=evaluate,
+                  schedule=make_schedule(cfg, imit.uses_updates))

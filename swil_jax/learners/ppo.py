@@ -27,7 +27,9 @@ One *iteration*, for E = cfg.num_envs envs and U = PPOConfig.unroll_length:
      rho = pi_new(a|s) / pi_behaviour(a|s), advantages normalized per minibatch, H the
      entropy of the pre-tanh Gaussian, gradient clipped to max_grad_norm, one Adam over
      policy and value parameters.
-A chunk is a scan over round(log_every / (U E)) iterations.
+A chunk is a scan over round(log_every / (U E)) iterations. `PPOSizes` holds these loop
+sizes (`make_sizes`); the host loop sees only the `pipeline.Schedule` made from them
+(`make_schedule`).
 """
 import dataclasses
 import math
@@ -47,7 +49,7 @@ from swil_jax import sac as sac_lib
 from swil_jax.sac import tanh_gaussian_log_prob
 from swil_jax.rewards.interface import ImitationReward, PolicyContext
 from swil_jax.pipeline import (Pipeline, Schedule, checkpoint_chunks, count_nonfinite,
-                               evaluate_deterministic)
+                               eval_chunks, evaluate_deterministic)
 from swil_jax.types import Metrics, Transition
 
 
@@ -56,6 +58,76 @@ def ppo_config(cfg: Any) -> PPOConfig:
   pcfg = getattr(cfg, "ppo", None) or PPOConfig()
   config.check_ppo(pcfg)
   return pcfg
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOSizes:
+  """PPO's static loop sizes (module docstring), from `make_sizes`.
+
+  Attributes:
+    num_envs: E, envs stepped together.
+    unroll_length: U, steps of every env in one iteration's rollout.
+    num_epochs: passes over each rollout.
+    num_minibatches: minibatches of each pass.
+    disc_updates_per_iter: D = max(1, round(U E / disc.update_every)) discriminator
+      updates per iteration; 0 for a reward that makes none.
+    iters_per_chunk: iterations of one chunk (log_every / (U E), rounded).
+  """
+  num_envs: int
+  unroll_length: int
+  num_epochs: int
+  num_minibatches: int
+  disc_updates_per_iter: int
+  iters_per_chunk: int
+
+  @property
+  def rollout_size(self) -> int:
+    """U E, transitions of one iteration's rollout (= its env steps)."""
+    return self.unroll_length * self.num_envs
+
+  @property
+  def minibatch_size(self) -> int:
+    return self.rollout_size // self.num_minibatches
+
+  @property
+  def sgd_steps_per_iter(self) -> int:
+    """num_epochs * num_minibatches, Adam steps of one iteration."""
+    return self.num_epochs * self.num_minibatches
+
+  @property
+  def chunk_env_steps(self) -> int:
+    return self.iters_per_chunk * self.rollout_size
+
+
+def make_sizes(cfg: Any, uses_updates: bool = True, ppo_cfg: PPOConfig | None = None
+               ) -> PPOSizes:
+  """The loop sizes of `cfg` (uses_updates: the reward's, see rewards.interface).
+
+  ppo_cfg: overrides `ppo_config(cfg)`. Raises ValueError: U E not divisible by
+  num_minibatches.
+  """
+  pcfg = ppo_cfg or ppo_config(cfg)
+  e, u = cfg.num_envs, pcfg.unroll_length
+  batch = e * u
+  if batch % pcfg.num_minibatches:
+    raise ValueError(f"num_envs * ppo.unroll_length ({e} * {u} = {batch}) must be divisible "
+                     f"by ppo.num_minibatches ({pcfg.num_minibatches})")
+  return PPOSizes(
+      num_envs=e, unroll_length=u, num_epochs=pcfg.num_epochs,
+      num_minibatches=pcfg.num_minibatches,
+      disc_updates_per_iter=max(1, round(batch / cfg.disc.update_every)) if uses_updates else 0,
+      iters_per_chunk=max(1, round(cfg.log_every / batch)))
+
+
+def make_schedule(cfg: Any, uses_updates: bool = True, ppo_cfg: PPOConfig | None = None
+                  ) -> Schedule:
+  """The host loop's Schedule of `make_pipeline(cfg, ...)`: chunks up to cfg.total_steps
+  (no prefill), eval_every and checkpoint_every in chunks."""
+  chunk_steps = make_sizes(cfg, uses_updates, ppo_cfg).chunk_env_steps
+  return Schedule(num_chunks=max(1, math.ceil(cfg.total_steps / chunk_steps)),
+                  chunk_env_steps=chunk_steps, prefill_env_steps=0,
+                  eval_every_chunks=eval_chunks(cfg.eval_every, chunk_steps),
+                  checkpoint_every_chunks=checkpoint_chunks(cfg.checkpoint_every, chunk_steps))
 
 
 # ----------------------------------------------------------------------------- pure stages
@@ -208,27 +280,16 @@ def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: ImitationReward, *,
   """
   pcfg = ppo_cfg or ppo_config(cfg)
   config.check_ppo(pcfg)
-  e, u = cfg.num_envs, pcfg.unroll_length
-  batch = e * u
-  if batch % pcfg.num_minibatches:
-    raise ValueError(f"num_envs * ppo.unroll_length ({e} * {u} = {batch}) must be divisible "
-                     f"by ppo.num_minibatches ({pcfg.num_minibatches})")
-  minibatch = batch // pcfg.num_minibatches
+  sizes = make_sizes(cfg, imit.uses_updates, pcfg)
+  e, u = sizes.num_envs, sizes.unroll_length
+  batch, minibatch = sizes.rollout_size, sizes.minibatch_size
+  disc_updates, iters = sizes.disc_updates_per_iter, sizes.iters_per_chunk
   obs_size, action_size = rollout.obs_size(env), rollout.action_size(env)
   sac_cfg = dataclasses.replace(cfg.sac, normalize_observations=pcfg.normalize_observations)
   nets = sac_lib.make_networks(obs_size, action_size, sac_cfg)
   value_net = sac_lib.MLP(tuple(pcfg.value_hidden), 1)
   optimizer = optax.chain(optax.clip_by_global_norm(pcfg.max_grad_norm),
                           optax.adam(pcfg.learning_rate))
-  disc_updates = max(1, round(batch / cfg.disc.update_every)) if imit.uses_updates else 0
-  iters = max(1, round(cfg.log_every / batch))
-  chunk_steps = iters * batch
-  sched = Schedule(
-      num_envs=e, grad_updates=pcfg.num_epochs * pcfg.num_minibatches, iters_per_period=u,
-      disc_updates=disc_updates, prefill_iters=0, periods_per_chunk=iters,
-      num_chunks=max(1, math.ceil(cfg.total_steps / chunk_steps)),
-      eval_every_chunks=max(1, round(cfg.eval_every / chunk_steps)),
-      checkpoint_every_chunks=checkpoint_chunks(cfg.checkpoint_every, chunk_steps))
 
   def ctx_for(sac_state: sac_lib.SACState) -> PolicyContext:
     return PolicyContext(
@@ -288,12 +349,12 @@ def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: ImitationReward, *,
     def epoch(carry, k):
       perm = jax.random.permutation(k, batch)
       shuffled = jax.tree.map(
-          lambda x: x[perm].reshape((pcfg.num_minibatches, minibatch) + x.shape[1:]), data)
+          lambda x: x[perm].reshape((sizes.num_minibatches, minibatch) + x.shape[1:]), data)
       return jax.lax.scan(minibatch_step, carry, shuffled)
 
     key, k_sgd = jax.random.split(state.key)
     (params, opt_state), ms = jax.lax.scan(epoch, (params, state.opt_state),
-                                           jax.random.split(k_sgd, pcfg.num_epochs))
+                                           jax.random.split(k_sgd, sizes.num_epochs))
     state = state.replace(sac=state.sac.replace(policy_params=params["policy"]),
                           value_params=params["value"], opt_state=opt_state, key=key)
     return state, {k: jnp.mean(v) for k, v in ms.items()}
@@ -348,4 +409,5 @@ def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: ImitationReward, *,
   def evaluate(state: PPOState, key: jax.Array) -> jax.Array:
     return evaluate_deterministic(nets, state.sac, eval_env, cfg, key)
 
-  return Pipeline(init=init, chunk=chunk, evaluate=evaluate, schedule=sched)
+  return Pipeline(init=init, chunk=chunk, evaluate=evaluate,
+                  schedule=make_schedule(cfg, imit.uses_updates, pcfg))
