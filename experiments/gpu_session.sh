@@ -7,7 +7,7 @@
 #        experiments/imitation_check.py at a GPU budget (UTD, STEPS, SEEDS, EVAL_EVERY),
 #        one process per variant, all at once, its arms in ONE program (--one-program:
 #        vmapped, the same seeds); ARMS (swil,zero,flipped); a variant named NAME:ARM+ARM
-#        runs only those arms (sac-env-reward:swil). Run dirs (metrics.jsonl) come back
+#        runs only those arms (sac-env-reward:swil; a scaled arm: VARIANT:swil+zero+flipped+x1/256). Run dirs (metrics.jsonl) come back
 #        even when CELL_S cuts a run.
 # The caller prepends the wheel install line of ../shared/gpu/README.md.
 set -u

@@ -7,7 +7,8 @@
 Each *variant* is one SWIL configuration (VARIANTS: the authors' pipeline, and that
 pipeline with one factor changed, and our earlier defaults). Each variant runs up to
 three *arms* with the same seeds: "swil" (the reward as configured), "zero" (reward x 0:
-SAC's entropy bonus alone) and "flipped" (reward x -1). An arm is one `train()` call
+SAC's entropy bonus alone) and "flipped" (reward x -1), and any scaled arm "x<a>[/<b>]"
+(reward x a/b: a reward-scale row of the ablation table). An arm is one `train()` call
 with `--seeds` seeds vmapped; arms run one after the other in this process. With
 `--one-program`, a SWIL variant's arms (those whose cell JSON is missing) run as ONE
 `train(cfg, seeds=S, reward_factors=...)` call instead (runs a * S + j: arm a, seed j, the
@@ -30,6 +31,7 @@ Pass criteria (issue 13): swil mean normalized >= 0.70 and both controls <= 0.40
 import argparse
 import dataclasses
 import json
+import re
 import time
 from pathlib import Path
 
@@ -89,6 +91,21 @@ VARIANTS = {
     "old-defaults": None,
 }
 ARMS = {"swil": 1.0, "zero": 0.0, "flipped": -1.0}
+# An extra arm "x<a>" or "x<a>/<b>" multiplies the variant's reward by a or a/b: a reward-
+# scale row of the ablation in the same program (e.g. authors-unit-weight's x1/256 is the
+# authors' 1/n atom weights at n = 256 atoms: that weight only divides the reward by n).
+_SCALED_ARM = re.compile(r"x(\d+(?:\.\d+)?)(?:/(\d+(?:\.\d+)?))?")
+
+
+def arm_factor(arm: str) -> float:
+  """The reward factor of an arm: ARMS, or a scaled arm x<a>[/<b>] (a / b)."""
+  if arm in ARMS:
+    return ARMS[arm]
+  m = _SCALED_ARM.fullmatch(arm)
+  if m is None or float(m.group(1)) == 0 or (m.group(2) is not None and float(m.group(2)) == 0):
+    raise ValueError(f"unknown arm {arm!r}; valid: {', '.join(ARMS)}, or x<a>[/<b>] "
+                     "(the reward times a/b, a and b positive, e.g. x4 or x1/256)")
+  return float(m.group(1)) / (float(m.group(2)) if m.group(2) else 1.0)
 PASS_SWIL, PASS_CONTROL = 0.70, 0.40
 DEFAULT_STEPS = 150_000
 
@@ -106,7 +123,7 @@ def variant_config(env: str, variant: str, arm: str, a: argparse.Namespace):
                                  common.train.PRESETS["cpu"])
   cfg = common.train.config_from_dict(common.train._merge(merged, {**base, **budget}))
   # the whole SWIL reward (offset included) is multiplied by the arm's factor
-  return config.with_reward_factor(cfg, ARMS[arm])
+  return config.with_reward_factor(cfg, arm_factor(arm))
 
 
 def _split_line(line: dict, lo: int, hi: int) -> dict:
@@ -134,8 +151,8 @@ def run_arms_program(env: str, variant: str, arms: list[str], a: argparse.Namesp
   if not todo:
     return
   cfg = variant_config(env, variant, "swil", a)   # factor 1: the variant as configured
-  factors = [ARMS[arm] for arm in todo]
-  name = f"{env}_{variant}_{'+'.join(todo)}{tag}"
+  factors = [arm_factor(arm) for arm in todo]
+  name = f"{env}_{variant}_{'+'.join(todo)}{tag}".replace("/", "over")
   run_dir = work / name
   resume = (run_dir / "config.json").exists()
   print(f"[run] {name} seeds={a.seeds} reward_factors={factors} resume={resume}", flush=True)
@@ -149,7 +166,7 @@ def run_arms_program(env: str, variant: str, arms: list[str], a: argparse.Namesp
   s = a.seeds
   for i, arm in enumerate(todo):
     lo, hi = i * s, (i + 1) * s
-    arm_cfg = config.with_reward_factor(cfg, ARMS[arm])
+    arm_cfg = config.with_reward_factor(cfg, arm_factor(arm))
     norm = result.normalized_return[lo:hi] if result.normalized_return is not None else None
     arm_lines = [_split_line(m, lo, hi) for m in lines]
     cell = cell_name(env, variant, arm, tag)
@@ -183,7 +200,7 @@ def budget_tag(a: argparse.Namespace) -> str:
 
 
 def cell_name(env: str, variant: str, arm: str, tag: str = "") -> str:
-  return f"{env}_{variant}_{arm}{tag}"
+  return f"{env}_{variant}_{arm.replace('/', 'over')}{tag}"
 
 
 # The variant whose three-arm run is THE imitation check (unsuffixed JSON/PNG): the one
@@ -288,21 +305,24 @@ def render_table(results_root: Path, cells: Path, env: str) -> str:
   rows = []
   for p in sorted(cells.glob(f"{env}_*.json")):
     r = json.loads(p.read_text())
-    if r.get("arm") != "swil" or r.get("variant") not in VARIANTS:
+    arm = r.get("arm")
+    if r.get("variant") not in VARIANTS or not (arm == "swil" or arm.startswith("x")):
       continue
     rows.append((list(VARIANTS).index(r["variant"]), r["config"]["utd_ratio"],
                  r["env_steps"], p, r))
   for _, utd, _, p, r in sorted(rows, key=lambda t: t[:3]):
     s = arm_summary(r)
     ctl = {}
+    slug = "_" + r["arm"].replace("/", "over")
     for arm in ("zero", "flipped"):
-      q = p.with_name(p.name.replace("_swil", f"_{arm}", 1))
+      q = p.with_name(p.name.replace(slug, f"_{arm}", 1))
       ctl[arm] = f"{json.loads(q.read_text())['normalized_mean']:.2f}" if q.exists() else "-"
     per = ", ".join(f"{v:.2f}" for v in s["normalized_per_seed"])
     metrics = cells / "runs" / r["name"] / "metrics.jsonl"
     last = json.loads(metrics.read_text().splitlines()[-1]) if metrics.exists() else {}
     train_r = f"{last['train_env_reward']:.2f}" if "train_env_reward" in last else "-"
-    lines.append(f"| {r['variant']} | {per} | {s['normalized_mean']:.2f} | "
+    label = r["variant"] if r["arm"] == "swil" else f"{r['variant']} {r['arm']}"
+    lines.append(f"| {label} | {per} | {s['normalized_mean']:.2f} | "
                  f"{np.mean(s['best_normalized_per_seed']):.2f} | {train_r} | {ctl['zero']} | "
                  f"{ctl['flipped']} | {r['env_steps']} | {utd:g} | {r['seeds']} | "
                  f"{r['wall_seconds']:.0f} | {r['device']} |")
@@ -342,8 +362,10 @@ def main() -> None:
       p.error(f"unknown variant {v!r}; valid: {', '.join(VARIANTS)}")
   arms = a.arms.split(",")
   for arm in arms:
-    if arm not in ARMS:
-      p.error(f"unknown arm {arm!r}; valid: {', '.join(ARMS)}")
+    try:
+      arm_factor(arm)
+    except ValueError as e:
+      p.error(str(e))
   t0 = time.time()
   if not a.render_only:
     for v in variants:
