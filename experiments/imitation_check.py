@@ -115,6 +115,8 @@ def variant_config(env: str, variant: str, arm: str, a: argparse.Namespace):
   base = {"env": {"name": env, "backend": a.backend}, "total_steps": a.steps,
           "eval_every": a.eval_every, "checkpoint_every": 0, "num_demos": 1, "seed": a.seed}
   budget = {k: v for k, v in (("utd_ratio", a.utd), ("num_envs", a.num_envs)) if v is not None}
+  if getattr(a, "hidden", None) is not None:   # SAC's policy and Q nets, [H, H]
+    budget["sac"] = {"policy_hidden": [a.hidden] * 2, "q_hidden": [a.hidden] * 2}
   merged = common.train.PRESETS["cpu"]
   if over is not None and over.get("_from") == "cpu":   # a reference: cpu preset + over
     merged = common.train._merge(merged, {k: v for k, v in over.items() if k != "_from"})
@@ -192,11 +194,13 @@ def run_arms_program(env: str, variant: str, arms: list[str], a: argparse.Namesp
 
 def budget_tag(a: argparse.Namespace) -> str:
   """'' for the CPU benchmark's budget (cpu preset, 150k steps); else e.g. '_utd1-300k'."""
-  if a.utd is None and a.num_envs is None and a.steps == DEFAULT_STEPS:
+  hidden = getattr(a, "hidden", None)
+  if a.utd is None and a.num_envs is None and hidden is None and a.steps == DEFAULT_STEPS:
     return ""
   utd = a.utd if a.utd is not None else common.train.PRESETS["cpu"]["utd_ratio"]
   envs = "" if a.num_envs is None else f"-e{a.num_envs}"
-  return f"_utd{utd:g}-{a.steps // 1000}k{envs}"
+  nets = "" if hidden is None else f"-h{hidden}"
+  return f"_utd{utd:g}-{a.steps // 1000}k{envs}{nets}"
 
 
 def cell_name(env: str, variant: str, arm: str, tag: str = "") -> str:
@@ -300,8 +304,8 @@ def render_table(results_root: Path, cells: Path, env: str) -> str:
            "`dac` is the DAC baseline at the cpu preset.",
            "",
            "| variant | swil final (per seed) | mean | best eval mean | train r/step | zero | "
-           "flipped | steps | UTD | seeds | wall s | device |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+           "flipped | steps | UTD | SAC nets | seeds | wall s | device |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
   rows = []
   for p in sorted(cells.glob(f"{env}_*.json")):
     r = json.loads(p.read_text())
@@ -324,7 +328,8 @@ def render_table(results_root: Path, cells: Path, env: str) -> str:
     label = r["variant"] if r["arm"] == "swil" else f"{r['variant']} {r['arm']}"
     lines.append(f"| {label} | {per} | {s['normalized_mean']:.2f} | "
                  f"{np.mean(s['best_normalized_per_seed']):.2f} | {train_r} | {ctl['zero']} | "
-                 f"{ctl['flipped']} | {r['env_steps']} | {utd:g} | {r['seeds']} | "
+                 f"{ctl['flipped']} | {r['env_steps']} | {utd:g} | "
+                 f"{'x'.join(map(str, r['config']['sac']['q_hidden']))} | {r['seeds']} | "
                  f"{r['wall_seconds']:.0f} | {r['device']} |")
   text = "\n".join(lines) + "\n"
   (results_root / "imitation_ablation.md").write_text(text)
@@ -345,6 +350,9 @@ def main() -> None:
                  help="UTD ratio (default: the cpu preset's 0.25); tags the cells")
   p.add_argument("--num-envs", type=int, default=None,
                  help="parallel envs (default: the cpu preset's 16); tags the cells")
+  p.add_argument("--hidden", type=int, default=None,
+                 help="SAC's policy and Q nets [H, H] (default: the config's 256, 256); "
+                      "tags the cells (-hH)")
   p.add_argument("--eval-every", type=int, default=25_000)
   p.add_argument("--results", default="experiments/results")
   p.add_argument("--work", default="runs/imitation")
