@@ -90,6 +90,12 @@ VARIANTS = {
     # weights, standardized, relabelled per batch, alpha lr 3e-4, no policy delay).
     "old-defaults": None,
 }
+# The same single factors changed from authors-unit-weight (the closest to passing), as
+# "unit-<factor>": the ablation around the configuration that imitates.
+_SINGLE = ("relabel", "nearest", "unbounded", "expert-label-1", "max-sw", "alpha-lr-3e-4",
+           "no-policy-delay", "absorbing", "standardize", "10-slices")
+VARIANTS.update({f"unit-{k}": common.train._merge(VARIANTS["authors-unit-weight"],
+                                                  VARIANTS[f"authors-{k}"]) for k in _SINGLE})
 ARMS = {"swil": 1.0, "zero": 0.0, "flipped": -1.0}
 # An extra arm "x<a>" or "x<a>/<b>" multiplies the variant's reward by a or a/b: a reward-
 # scale row of the ablation in the same program (e.g. authors-unit-weight's x1/256 is the
