@@ -1,7 +1,8 @@
 """Does SWIL imitate? One CPU-sized benchmark whose controls must fail in the same run.
 
-  python experiments/imitation_check.py                           # authors' config, 3 arms
-  python experiments/imitation_check.py --variants authors,authors-relabel --arms swil
+  python experiments/imitation_check.py                           # THE check: 3 arms, ~40 min
+  python experiments/imitation_check.py --variants authors,unit-relabel --arms swil  # rows
+  python experiments/imitation_check.py --utd 0.25 --hidden 256 --steps 150000   # session 4's budget
   python experiments/imitation_check.py --render-only             # tables + PNGs from JSON
 
 Each *variant* is one SWIL configuration (VARIANTS: the authors' pipeline, and that
@@ -17,9 +18,13 @@ per-seed arrays are split back into the same per-arm cell JSONs (wall_seconds: t
 share of the program's wall time; train_seconds: the whole program's).
 
 Benchmark (fixed budget, this 2-core CPU): hopper on MJX from `data/hopper` (1 demo),
-the `cpu` preset (16 envs, UTD 0.25, batch 256, learning_starts 2000, 4 eval episodes)
-with `--steps` env steps per seed and an eval every `--eval-every` steps. Normalized
-return = eval return / the demo's return (2900.7 for hopper).
+the `cpu` preset's sizes (16 envs, batch 256, learning_starts 2000, 4 eval episodes) at
+UTD 1 with SAC nets of 64 x 64 (`--utd 1 --hidden 64`, the defaults), 300k env steps per
+seed (`--steps`), an eval every `--eval-every` steps, the arms as one program. At this
+budget SAC on the env's own reward reaches 1.07 (variant sac-env-reward), so the bar is
+reachable; at session 4's budget (UTD 0.25, 256 x 256 nets, 150k steps: untagged cells)
+it reached 0.19 and no configuration could pass. Normalized return = eval return / the
+demo's return (2900.7 for hopper).
 
 Writes, per (variant, arm), a cell JSON + run dir under experiments/results/imitation/
 (skipped when it exists, so an interrupted check resumes); per variant with all three
@@ -113,7 +118,10 @@ def arm_factor(arm: str) -> float:
                      "(the reward times a/b, a and b positive, e.g. x4 or x1/256)")
   return float(m.group(1)) / (float(m.group(2)) if m.group(2) else 1.0)
 PASS_SWIL, PASS_CONTROL = 0.70, 0.40
-DEFAULT_STEPS = 150_000
+DEFAULT_STEPS = 300_000
+# The check's budget (the argparse defaults: UTD 1, SAC nets 64 x 64) and its cells' tag.
+CHECK_UTD, CHECK_HIDDEN = 1.0, 64
+CHECK_TAG = "_utd1-300k-h64"
 
 
 def variant_config(env: str, variant: str, arm: str, a: argparse.Namespace):
@@ -199,13 +207,15 @@ def run_arms_program(env: str, variant: str, arms: list[str], a: argparse.Namesp
 
 
 def budget_tag(a: argparse.Namespace) -> str:
-  """'' for the CPU benchmark's budget (cpu preset, 150k steps); else e.g. '_utd1-300k'."""
-  hidden = getattr(a, "hidden", None)
-  if a.utd is None and a.num_envs is None and hidden is None and a.steps == DEFAULT_STEPS:
-    return ""
+  """'' for session 4's budget (cpu preset: UTD 0.25, 256 x 256 nets, 150k steps); else
+  e.g. '_utd1-300k-h64' (UTD, thousands of steps, -e<envs> and -h<hidden> if not the
+  cpu preset's 16 envs and 256 x 256 nets). CHECK_TAG is the check's own budget."""
   utd = a.utd if a.utd is not None else common.train.PRESETS["cpu"]["utd_ratio"]
+  hidden = getattr(a, "hidden", None) or 256
+  if (utd, a.num_envs, hidden, a.steps) == (0.25, None, 256, 150_000):
+    return ""
   envs = "" if a.num_envs is None else f"-e{a.num_envs}"
-  nets = "" if hidden is None else f"-h{hidden}"
+  nets = "" if hidden == 256 else f"-h{hidden}"
   return f"_utd{utd:g}-{a.steps // 1000}k{envs}{nets}"
 
 
@@ -220,7 +230,7 @@ CHECK_VARIANT = "authors-unit-weight"
 
 def summary_path(results_root: Path, env: str, platform: str, variant: str,
                  tag: str = "") -> Path:
-  suffix = "" if variant == CHECK_VARIANT and not tag else f"_{variant}{tag}"
+  suffix = "" if variant == CHECK_VARIANT and tag == CHECK_TAG else f"_{variant}{tag}"
   return results_root / f"imitation_check_{env}_{platform}{suffix}.json"
 
 
@@ -352,18 +362,19 @@ def main() -> None:
   p.add_argument("--seeds", type=int, default=2)
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--steps", type=int, default=DEFAULT_STEPS)
-  p.add_argument("--utd", type=float, default=None,
-                 help="UTD ratio (default: the cpu preset's 0.25); tags the cells")
+  p.add_argument("--utd", type=float, default=CHECK_UTD,
+                 help="UTD ratio (the check: 1; the cpu preset's 0.25 gives session 4's "
+                      "untagged cells); tags the cells")
   p.add_argument("--num-envs", type=int, default=None,
                  help="parallel envs (default: the cpu preset's 16); tags the cells")
-  p.add_argument("--hidden", type=int, default=None,
-                 help="SAC's policy and Q nets [H, H] (default: the config's 256, 256); "
-                      "tags the cells (-hH)")
+  p.add_argument("--hidden", type=int, default=CHECK_HIDDEN,
+                 help="SAC's policy and Q nets [H, H] (the check: 64; the config's 256 "
+                      "untagged); tags the cells (-hH)")
   p.add_argument("--eval-every", type=int, default=25_000)
   p.add_argument("--results", default="experiments/results")
   p.add_argument("--work", default="runs/imitation")
   p.add_argument("--render-only", action="store_true")
-  p.add_argument("--one-program", action="store_true",
+  p.add_argument("--one-program", action=argparse.BooleanOptionalAction, default=True,
                  help="run a SWIL variant's arms in one train() call (reward_factors), "
                       "vmapped with the same seeds; other algorithms run arm by arm")
   a = p.parse_args()
