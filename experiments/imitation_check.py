@@ -83,12 +83,18 @@ VARIANTS = {
                                          "atom_weight": "unit"}},
     # References, not SWIL (only the "swil" arm means anything for them): SAC on the
     # ground-truth env reward (what this budget allows at best), and the DAC baseline.
-    "sac-env-reward": {"_from": "cpu", "algo": "sac",
-                       "sac": {"alpha_lr": None, "policy_delay": 2}},
-    "dac": {"_from": "cpu", "algo": "dac"},
+    # Both pin the pre-change defaults (config.PRESETS["old-defaults"]) as their cells were
+    # run: sac-env-reward then sets the authors' SAC, dac keeps alpha lr 3e-4 and no policy
+    # delay; the SWIL fields are pinned too, so the stored configs stay equal (neither reads
+    # them).
+    "sac-env-reward": config.merge({"_from": "cpu", **config.PRESETS["old-defaults"]},
+                                   {"algo": "sac", "sac": {"alpha_lr": None,
+                                                           "policy_delay": 2}}),
+    "dac": {"_from": "cpu", **config.PRESETS["old-defaults"], "algo": "dac"},
     # The defaults before issue 13 (max-SW loss, 10 unbounded slices, nearest rule, unit
-    # weights, standardized, relabelled per batch, alpha lr 3e-4, no policy delay).
-    "old-defaults": None,
+    # weights, standardized, relabelled per batch, alpha lr 3e-4, no policy delay): the cpu
+    # preset + config.PRESETS["old-defaults"] (the defaults are now authors-unit-weight's).
+    "old-defaults": {"_from": "cpu", **config.PRESETS["old-defaults"]},
 }
 # The same single factors changed from authors-unit-weight (the closest to passing), as
 # "unit-<factor>": the ablation around the configuration that imitates.
@@ -124,9 +130,9 @@ def variant_config(env: str, variant: str, arm: str, a: argparse.Namespace):
   if getattr(a, "hidden", None) is not None:   # SAC's policy and Q nets, [H, H]
     budget["sac"] = {"policy_hidden": [a.hidden] * 2, "q_hidden": [a.hidden] * 2}
   merged = common.train.PRESETS["cpu"]
-  if over is not None and over.get("_from") == "cpu":   # a reference: cpu preset + over
+  if over.get("_from") == "cpu":   # a reference or old-defaults: cpu preset + over
     merged = common.train._merge(merged, {k: v for k, v in over.items() if k != "_from"})
-  elif over is not None:   # the authors' pipeline (+ one change) at the cpu sizes, UTD 0.25
+  else:   # the authors' pipeline (+ one change) at the cpu sizes, UTD 0.25
     merged = common.train._merge(common.train._merge(common.train.PRESETS["authors"], over),
                                  common.train.PRESETS["cpu"])
   cfg = common.train.config_from_dict(common.train._merge(merged, {**base, **budget}))

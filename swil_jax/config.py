@@ -89,12 +89,13 @@ class SACConfig:
   """Soft actor-critic (twin Q, target nets, automatic entropy tuning).
 
   Defaults follow the SWIL authors' SAC (REFERENCES.md): policy lr 3e-4, q lr
-  1e-3, gamma 0.99, tau 0.005, batch 256.
+  1e-3, alpha lr tied to the q lr, gamma 0.99, tau 0.005, batch 256, actor every 2nd update.
   """
   policy_lr: float = _opt(3e-4, "actor learning rate (Adam)")
   q_lr: float = _opt(1e-3, "critic learning rate (Adam)")
-  alpha_lr: Optional[float] = _opt(3e-4, "Adam learning rate of log alpha (the entropy "
-                                   "temperature); none ties it to sac.q_lr (the authors' SAC)")
+  alpha_lr: Optional[float] = _opt(None, "Adam learning rate of log alpha (the entropy "
+                                   "temperature); none (the default, the authors' SAC) ties "
+                                   "it to sac.q_lr")
   discount: float = _opt(0.99, "gamma of the TD target")
   tau: float = _opt(0.005, "Polyak rate of the target critics")
   batch_size: int = _opt(256, "replay transitions per SAC update")
@@ -108,9 +109,9 @@ class SACConfig:
   normalize_observations: bool = _opt(False, "running mean/std observation normalisation")
   q_layer_norm: bool = _opt(False, "LayerNorm in the critics")
   # The authors' CleanRL-lineage SAC then takes 2 actor steps at once; here it is one.
-  policy_delay: int = _opt(1, "actor and temperature step on every k-th SAC update only "
-                           "(the critic and the target nets on every one; TD3-style); the "
-                           "authors' SAC uses 2")
+  policy_delay: int = _opt(2, "actor and temperature step on every k-th SAC update only "
+                           "(the critic and the target nets on every one; TD3-style); 2 "
+                           "(the default) as in the authors' SAC")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,19 +120,20 @@ class DiscConfig:
   hidden: tuple[int, ...] = _opt((128, 128), "widths of the feature MLP phi of the "
                                  "projection net / discriminator")
   activation: str = _opt("tanh", "activation of phi", choices=ACTIVATIONS)
-  num_slices: int = _opt(10, "K, outputs of the linear head psi (the generalized slices)")
+  num_slices: int = _opt(1, "K, outputs of the linear head psi (the generalized slices); "
+                         "the authors' code uses 1, the paper 10")
   learning_rate: float = _opt(3e-4, "Adam learning rate of the projection net")
-  loss: str = _opt("max_sw", "max_sw: maximise the sliced distance (a non-default branch of "
-                   "the authors' code); bce: every slice output is the logit of an "
+  loss: str = _opt("bce", "bce (the default): every slice output is the logit of an "
                    "expert-vs-policy classifier (the paper's text, the authors' default "
-                   "\"surr_loss\")", choices=DISC_LOSSES)
+                   "\"surr_loss\"); max_sw: maximise the sliced distance (a non-default "
+                   "branch of the authors' code)", choices=DISC_LOSSES)
   # The authors' code labels expert 0, policy 1, which (with `bounded`) puts the policy
   # atoms above the expert's; with reward.rule "right" that orientation decides the
   # sign of the reward's bias (swil_jax/rewards/sliced_wasserstein.py: nearest_atom).
-  expert_label: int = _opt(1, "bce: the label of expert samples (policy samples get 1 - it); "
-                           "the authors' code uses 0", choices=EXPERT_LABELS)
-  bounded: bool = _opt(False, "a tanh after the head psi: projections in [-1, 1] (the "
-                       "authors' code)")
+  expert_label: int = _opt(0, "bce: the label of expert samples (policy samples get 1 - it); "
+                           "0 (the default) as in the authors' code", choices=EXPERT_LABELS)
+  bounded: bool = _opt(True, "a tanh after the head psi: projections in [-1, 1] (the "
+                       "default, the authors' code)")
   update_every: int = _opt(100, "env steps between projection-net updates (and atom "
                            "refreshes)")
   batch_size: int = _opt(256, "replay and expert samples per projection-net update")
@@ -152,9 +154,10 @@ class RewardConfig:
   replace_atoms: bool = _opt(False, "replace nearest atoms with fresh samples when that "
                              "lowers W2 (paper 3.4, replacing atoms)")
   scale: float = _opt(1.0, "multiplies the SWIL reward")
-  rule: str = _opt("nearest", "which policy atom a sample replaces: nearest (the paper), or "
-                   "right: the first atom >= the sample (the authors' default \"diff\"; "
-                   "rewards/sliced_wasserstein.py: nearest_atom)", choices=REWARD_RULES)
+  rule: str = _opt("right", "which policy atom a sample replaces: right (the default): the "
+                   "first atom >= the sample (the authors' default \"diff\"; "
+                   "rewards/sliced_wasserstein.py: nearest_atom), or nearest (the paper)",
+                   choices=REWARD_RULES)
   form: str = _opt("replacement", "replacement: minus the change of W2^2 when the sample "
                    "replaces its atom (eq. 5); transport: minus the sample's squared distance "
                    "to the matched expert quantile (smooth in x; the authors' non-default "
@@ -165,10 +168,10 @@ class RewardConfig:
   atom_weight: str = _opt("unit", "weight of one atom in the reward: unit (per-slice term "
                           "(x-e)^2 - (a-e)^2) or 1/n (divided by n: the exact change of "
                           "SW2^2; the authors' default)", choices=ATOM_WEIGHTS)
-  relabel: bool = _opt(True, "true: SAC batches are relabelled with the current atoms at "
-                       "sample time; false: the reward is computed once, when a transition "
-                       "is collected (with that moment's atoms), and stored in the replay "
-                       "buffer (the authors' code)")
+  relabel: bool = _opt(False, "true: SAC batches are relabelled with the current atoms at "
+                       "sample time; false (the default, the authors' code): the reward is "
+                       "computed once, when a transition is collected (with that moment's "
+                       "atoms), and stored in the replay buffer")
   absorbing: bool = _opt(False, "DAC's absorbing states (swil_jax/rewards/spaces.py): a terminal "
                          "transition leads to an absorbing self-loop with its own SWIL reward "
                          "r_abs, whose discounted tail gamma / (1 - gamma) * r_abs is added "
@@ -182,9 +185,10 @@ class RewardConfig:
   # ended at 257, 2111, 1074: too noisy to pick a default.
   offset: float = _opt(0.0, "added to every SWIL reward (after reward.scale), per env step: "
                        "> 0 is a survival bonus")
-  standardize: bool = _opt(True, "measure each slice in units of its (pooled policy + "
+  standardize: bool = _opt(False, "measure each slice in units of its (pooled policy + "
                            "expert) atom std, so the reward does not grow with the projection "
-                           "net's weights (the max-SW loss is unbounded)")
+                           "net's weights (the max-SW loss is unbounded); off by default, as "
+                           "in the authors' code")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -288,8 +292,8 @@ class TrainConfig:
 # ----------------------------------------------------------------------------- presets
 
 PRESETS: dict[str, dict[str, Any]] = {
-    # GPU presets: the paper's settings (1M steps, UTD 1, batch 256, K = 10, disc every 100
-    # env steps, SxA) with 128 parallel envs on MJX.
+    # GPU presets: the defaults (1M steps, UTD 1, batch 256, disc every 100 env steps, SxA;
+    # the SWIL settings of "authors" with unit atom weights) with 128 parallel envs on MJX.
     "ant": {"env": {"name": "ant"}, "num_envs": 128},
     "halfcheetah": {"env": {"name": "halfcheetah"}, "num_envs": 128},
     "hopper": {"env": {"name": "hopper"}, "num_envs": 128},
@@ -307,6 +311,14 @@ PRESETS: dict[str, dict[str, Any]] = {
                 "reward": {"rule": "right", "atom_weight": "1/n", "relabel": False,
                            "standardize": False},
                 "sac": {"alpha_lr": None, "policy_delay": 2}, "utd_ratio": 1.0},
+    # The defaults before they became the authors' pipeline with unit atom weights
+    # (experiments/imitation_check.py variant authors-unit-weight, the one that imitates on
+    # hopper): the max-SW loss on 10 unbounded slices, the nearest rule, standardized
+    # slices, SAC batches relabelled with the current atoms, alpha lr 3e-4, no policy delay.
+    "old-defaults": {"disc": {"loss": "max_sw", "expert_label": 1, "bounded": False,
+                              "num_slices": 10},
+                     "reward": {"rule": "nearest", "relabel": True, "standardize": True},
+                     "sac": {"alpha_lr": 3e-4, "policy_delay": 1}},
     # CPU-sized: finishes in minutes on 2 cores and shows learning.
     "cpu": {"env": {"backend": "positional"}, "num_envs": 16, "total_steps": 60_000,
             "utd_ratio": 0.25, "learning_starts": 2_000, "buffer_size": 100_000,

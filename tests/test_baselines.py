@@ -17,7 +17,10 @@ O, A = 3, 2
 
 
 def _cfg(**kw) -> TrainConfig:
-  base = TrainConfig(disc=DiscConfig(hidden=(), batch_size=8, learning_rate=1e-2))
+  # bounded=False: the baselines' discriminator reads disc.bounded too (projection.make_nets),
+  # and these tests compute its raw logit by hand.
+  base = TrainConfig(disc=DiscConfig(hidden=(), batch_size=8, learning_rate=1e-2,
+                                     bounded=False))
   return dataclasses.replace(base, **kw)
 
 
@@ -193,7 +196,7 @@ def _separable(seed, n):
 
 
 def test_gail_learns_to_separate_and_rewards_expert_like_samples():
-  cfg = _cfg(disc=DiscConfig(hidden=(16,), batch_size=64, learning_rate=3e-3))
+  cfg = _cfg(disc=DiscConfig(hidden=(16,), batch_size=64, learning_rate=3e-3, bounded=False))
   imit = registry.make("gail", cfg, O, A)
   state = imit.init(jax.random.key(0), None)
   update = jax.jit(lambda s, p, e, k: imit.update(s, p, e, k, PolicyContext()))
@@ -208,7 +211,8 @@ def test_gail_learns_to_separate_and_rewards_expert_like_samples():
 
 
 def test_gail_sn_power_iteration_tracks_the_top_singular_value():
-  cfg = _cfg(disc=DiscConfig(hidden=(16, 16), batch_size=64, learning_rate=1e-3))
+  cfg = _cfg(disc=DiscConfig(hidden=(16, 16), batch_size=64, learning_rate=1e-3,
+                            bounded=False))
   imit = registry.make("gail-sn", cfg, O, A)
   plain = registry.make("gail", cfg, O, A)
   assert "batch_stats" not in plain.init(jax.random.key(0), None).variables

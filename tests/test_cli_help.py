@@ -87,7 +87,8 @@ def test_help_lists_every_flag_with_its_meaning_values_and_default(capsys):
   assert "--sac.alpha_lr FLOAT|none" in text and "--sac.policy_hidden INT,INT,..." in text
   assert "--shard_seeds {true,false} split the seed axis over all devices when seeds % devices" \
       in text
-  assert "--preset {ant,halfcheetah,hopper,humanoid,walker2d,fast,authors,cpu,probe}" in text
+  assert ("--preset {ant,halfcheetah,hopper,humanoid,walker2d,fast,authors,old-defaults,cpu,"
+          "probe}") in text
 
 
 def test_flag_names_are_the_field_names():
@@ -101,10 +102,10 @@ def test_flag_names_are_the_field_names():
   assert {"--reward.scale", "--sac.alpha_lr", "--env.episode_length", "--num_envs",
           "--reward.form", "--reward.standardize", "--baselines.dac_reward"} <= flags
   ns = cli.build_parser().parse_args(["--sac.alpha_lr", "none", "--disc.hidden", "64,32",
-                                        "--reward.standardize", "false", "--env", "reacher"])
+                                        "--reward.standardize", "true", "--env", "reacher"])
   cfg = cli.config_from_args(ns)
   assert (cfg.sac.alpha_lr, cfg.disc.hidden, cfg.reward.standardize, cfg.env.name) == (
-      None, (64, 32), False, "reacher")
+      None, (64, 32), True, "reacher")
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -165,7 +166,7 @@ def test_markdown_table_has_one_row_per_field_and_the_readme_writer(tmp_path, ca
   assert [r.split("`")[1] for r in rows] == ["--" + d.name for d in config.flag_docs()]
   assert ("| `--disc.gradient_penalty` | float | `0.0` | coefficient of (\\|grad g\\| - 1)^2 "
           "at interpolates (0: none) |") in rows
-  assert ("| `--reward.standardize` | `true`, `false` | `true` | measure each slice") in \
+  assert ("| `--reward.standardize` | `true`, `false` | `false` | measure each slice") in \
       config.markdown_table()
   f = tmp_path / "README.md"
   f.write_text(f"# x\n\n{config.README_START}\n| stale |\n{config.README_END}\n\ntail\n")

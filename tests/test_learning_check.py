@@ -9,9 +9,10 @@ return within 2256 env steps, mean over 2 vmapped seeds.
 
   positive control: SAC on the env reward passes it;
   negative controls: the SWIL reward zeroed, and sign-flipped, fail it (slow-marked);
-  SWIL with the defaults: does not pass it at this budget (xfail, strict, slow).
+  SWIL with the old defaults: does not pass it at this budget (xfail, strict, slow).
 Measured on the 2-core CPU (normalized per seed, 2256 steps): SAC 0.60 / 0.70, SWIL with
-the defaults 0.17 / 0.18, zeroed 0.16 / 0.27, flipped 0.15 / 0.25.
+the old defaults 0.17 / 0.18, zeroed 0.16 / 0.27, flipped 0.15 / 0.25. (These configs pin
+config.PRESETS["old-defaults"], the defaults those numbers were measured with.)
 
 SWIL's own check (`probe.swil_check_config`: 9000 env steps, the Kantorovich-potential
 reward on the state space): SWIL reaches SWIL_CHECK, and the same run with its reward
@@ -31,7 +32,8 @@ SWIL_CHECK = 0.70
 
 
 def probe_config(demos: str, **kw) -> TrainConfig:
-  return probe.check_config(demos, **kw)
+  return config.config_from_dict(config.PRESETS["old-defaults"],
+                                 base=probe.check_config(demos, **kw))
 
 
 def normalized(cfg: TrainConfig) -> np.ndarray:
@@ -58,7 +60,7 @@ def test_swil_reward_zeroed_or_flipped_fails_the_check(goal_demos, scale):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="SWIL does not reach the check at this budget yet "
-                   "(measured 0.17 / 0.18 with the defaults; issue 13)")
+                   "(measured 0.17 / 0.18 with the old defaults; issue 13)")
 def test_swil_passes_the_check(goal_demos):
   norm = normalized(probe_config(goal_demos))
   assert norm.mean() >= CHECK, norm

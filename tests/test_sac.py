@@ -11,7 +11,10 @@ from swil_jax.config import SACConfig
 from swil_jax.types import Transition
 
 OBS, ACT, BATCH = 3, 2, 64
-SMALL = SACConfig(policy_hidden=(32, 32), q_hidden=(32, 32), batch_size=BATCH)
+# alpha lr 3e-4 and an actor step on every update (the defaults before the authors' SAC
+# became them): the probes below count on every update stepping the actor and alpha.
+SMALL = SACConfig(policy_hidden=(32, 32), q_hidden=(32, 32), batch_size=BATCH,
+                  alpha_lr=3e-4, policy_delay=1)
 
 
 def _random_batch(key, *, reward, termination, truncation, obs_scale=1.0):

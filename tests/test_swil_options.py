@@ -117,7 +117,7 @@ def test_unknown_rule_raises():
 
 def test_bounded_head_is_tanh_of_the_linear_head():
   x = jax.random.normal(jax.random.key(0), (64, 7)) * 10.0
-  plain = projection.make_nets(DiscConfig(num_slices=3))
+  plain = projection.make_nets(DiscConfig(num_slices=3, bounded=False))
   bounded = projection.make_nets(DiscConfig(num_slices=3, bounded=True))
   state = projection.init(plain, jax.random.key(1), 7)
   out = projection.apply(bounded, state.variables, x)
@@ -177,11 +177,13 @@ def _sac_steps(cfg, steps):
 def test_alpha_lr_none_is_tied_to_q_lr():
   tied = _sac_steps(SACConfig(alpha_lr=None, q_lr=1e-3), 3)
   explicit = _sac_steps(SACConfig(alpha_lr=1e-3, q_lr=1e-3), 3)
-  default = _sac_steps(SACConfig(q_lr=1e-3), 1)   # alpha_lr 3e-4
+  untied = _sac_steps(SACConfig(alpha_lr=3e-4, q_lr=1e-3), 1)
   assert [float(s.log_alpha) for s in tied] == [float(s.log_alpha) for s in explicit]
   # Adam's first step moves log alpha by lr (init_alpha 1: log alpha 0).
   np.testing.assert_allclose(abs(float(tied[1].log_alpha)), 1e-3, rtol=1e-3)
-  np.testing.assert_allclose(abs(float(default[1].log_alpha)), 3e-4, rtol=1e-3)
+  np.testing.assert_allclose(abs(float(untied[1].log_alpha)), 3e-4, rtol=1e-3)
+  # the default is tied
+  assert SACConfig().alpha_lr is None
 
 
 def test_policy_delay_steps_actor_every_kth_update():
@@ -195,7 +197,7 @@ def test_policy_delay_steps_actor_every_kth_update():
     assert (float(s[i + 1].log_alpha) != float(s[i].log_alpha)) == (i % 2 == 0)
     assert not same(s[i + 1].q_params, s[i].q_params)
   # policy_delay 1 is the plain SAC step
-  one = _sac_steps(SACConfig(), 2)
+  one = _sac_steps(SACConfig(policy_delay=1), 2)
   assert not same(one[2].policy_params, one[1].policy_params)
 
 
@@ -211,8 +213,14 @@ def _transitions(key, b, term_every=0):
   return t
 
 
+# The projection net of these tests: the max-SW loss on 4 unbounded slices (the defaults
+# before the authors' pipeline became them); the reward's options are each test's.
+_DISC = DiscConfig(num_slices=4, batch_size=32, loss="max_sw", expert_label=1, bounded=False)
+
+
 def _swil(**reward_kw):
-  cfg = TrainConfig(disc=DiscConfig(num_slices=4, batch_size=32),
+  reward_kw = {"rule": "nearest", "relabel": True, **reward_kw}
+  cfg = TrainConfig(disc=_DISC,
                     reward=RewardConfig(num_atoms=32, standardize=False, **reward_kw))
   imit = registry.make("swil", cfg, O, A)
   state = imit.init(jax.random.key(0), _transitions(jax.random.key(1), 32))
@@ -228,8 +236,8 @@ def test_stored_reward_is_the_reward_at_collection():
   _, stored = imit.observe(state, fresh, PolicyContext())
   np.testing.assert_allclose(stored, imit.reward(state, fresh, PolicyContext()), rtol=1e-6)
   assert not np.allclose(stored, fresh.reward)
-  # default: relabelled at sample time, observe passes the env reward through
-  _, imit_r, state_r = _swil()
+  # relabelled at sample time: observe passes the env reward through
+  _, imit_r, state_r = _swil(relabel=True)
   assert imit_r.relabel is True
   np.testing.assert_array_equal(imit_r.observe(state_r, fresh, PolicyContext())[1], fresh.reward)
 
@@ -240,7 +248,7 @@ def test_stored_reward_with_replacement_is_the_online_reward():
   new_state, stored = imit.observe(state, fresh, PolicyContext())
   x = swil.features(fresh, "sa")
   proj = jax.vmap(lambda v: projection.apply(
-      projection.make_nets(DiscConfig(num_slices=4)), v, x))(state.snapshots)
+      projection.make_nets(_DISC), v, x))(state.snapshots)
   _, rep = R.cache_replace_atoms(state.cache, proj)
   np.testing.assert_allclose(stored, rep.reward + 0.5, rtol=1e-5)
   assert not np.array_equal(new_state.cache.policy, state.cache.policy)
@@ -291,9 +299,9 @@ def test_absorbing_state_is_learned_as_non_expert():
   (Unbounded head: with `bounded` the tanh saturates within tens of steps here and the
   absorbing loop lands ON the largest policy atoms, where its reward is 0.)"""
   cfg = TrainConfig(disc=DiscConfig(num_slices=1, batch_size=64, loss="bce", expert_label=0,
-                                    learning_rate=3e-3),
+                                    bounded=False, learning_rate=3e-3),
                     reward=RewardConfig(num_atoms=64, standardize=False, absorbing=True,
-                                        rule="right", atom_weight="1/n"))
+                                        rule="right", atom_weight="1/n", relabel=True))
   imit = registry.make("swil", cfg, O, A)
   state = imit.init(jax.random.key(0), _transitions(jax.random.key(1), 64))
   policy = _transitions(jax.random.key(2), 64, term_every=2)

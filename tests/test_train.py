@@ -18,8 +18,12 @@ def tiny(demos: str | None = None, **kw) -> TrainConfig:
       algo="swil" if demos else "sac", demos=demos, num_demos=4, num_envs=4,
       total_steps=1256, learning_starts=256, log_every=500, eval_every=500,
       checkpoint_every=500, eval_episodes=4, buffer_size=10_000,
-      sac=SACConfig(batch_size=64), disc=DiscConfig(batch_size=64),
-      reward=RewardConfig(num_atoms=64))
+      # The defaults before the authors' pipeline became them (config.PRESETS
+      # "old-defaults"): the measured returns below were taken with these.
+      sac=SACConfig(batch_size=64, alpha_lr=3e-4, policy_delay=1),
+      disc=DiscConfig(batch_size=64, loss="max_sw", expert_label=1, bounded=False,
+                      num_slices=10),
+      reward=RewardConfig(num_atoms=64, rule="nearest", relabel=True, standardize=True))
   return dataclasses.replace(base, **kw)
 
 
