@@ -133,7 +133,8 @@ class DiscConfig:
   expert_label: int = _opt(0, "bce: the label of expert samples (policy samples get 1 - it); "
                            "0 (the default) as in the authors' code", choices=EXPERT_LABELS)
   bounded: bool = _opt(True, "a tanh after the head psi: projections in [-1, 1] (the "
-                       "default, the authors' code)")
+                       "default, the authors' code); SWIL's projection net only: the "
+                       "baselines' discriminators are never bounded")
   update_every: int = _opt(100, "env steps between projection-net updates (and atom "
                            "refreshes)")
   batch_size: int = _opt(256, "replay and expert samples per projection-net update")

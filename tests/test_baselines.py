@@ -17,10 +17,7 @@ O, A = 3, 2
 
 
 def _cfg(**kw) -> TrainConfig:
-  # bounded=False: the baselines' discriminator reads disc.bounded too (projection.make_nets),
-  # and these tests compute its raw logit by hand.
-  base = TrainConfig(disc=DiscConfig(hidden=(), batch_size=8, learning_rate=1e-2,
-                                     bounded=False))
+  base = TrainConfig(disc=DiscConfig(hidden=(), batch_size=8, learning_rate=1e-2))
   return dataclasses.replace(base, **kw)
 
 
@@ -196,7 +193,10 @@ def _separable(seed, n):
 
 
 def test_gail_learns_to_separate_and_rewards_expert_like_samples():
-  cfg = _cfg(disc=DiscConfig(hidden=(16,), batch_size=64, learning_rate=3e-3, bounded=False))
+  # disc.bounded (default True) is SWIL's: the GAIL discriminator ignores it, so its
+  # reward gap can exceed the 1.0 a tanh-bounded logit would allow
+  cfg = _cfg(disc=DiscConfig(hidden=(16,), batch_size=64, learning_rate=3e-3))
+  assert cfg.disc.bounded
   imit = registry.make("gail", cfg, O, A)
   state = imit.init(jax.random.key(0), None)
   update = jax.jit(lambda s, p, e, k: imit.update(s, p, e, k, PolicyContext()))
@@ -211,8 +211,7 @@ def test_gail_learns_to_separate_and_rewards_expert_like_samples():
 
 
 def test_gail_sn_power_iteration_tracks_the_top_singular_value():
-  cfg = _cfg(disc=DiscConfig(hidden=(16, 16), batch_size=64, learning_rate=1e-3,
-                            bounded=False))
+  cfg = _cfg(disc=DiscConfig(hidden=(16, 16), batch_size=64, learning_rate=1e-3))
   imit = registry.make("gail-sn", cfg, O, A)
   plain = registry.make("gail", cfg, O, A)
   assert "batch_stats" not in plain.init(jax.random.key(0), None).variables

@@ -251,7 +251,8 @@ def make_adversarial(cfg: Any, obs_size: int, action_size: int, *, name: str,
     raise ValueError(f"dac needs sac.discount < 1 (the absorbing tail is r_abs / (1 - gamma)), "
                      f"got {discount}")
   clip = baseline_config(cfg).reward_clip
-  dcfg = dataclasses.replace(cfg.disc, spectral_norm=spectral_norm)
+  # disc.bounded is SWIL's (a tanh on its projections); a discriminator's logit is not bounded
+  dcfg = dataclasses.replace(cfg.disc, spectral_norm=spectral_norm, bounded=False)
   nets = projection.make_nets(dcfg, num_outputs=1)
   module, optimizer = nets.module, nets.optimizer
   fsize = spaces.feature_size(obs_size, action_size, space) + int(absorbing)
