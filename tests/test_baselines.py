@@ -193,7 +193,10 @@ def _separable(seed, n):
 
 
 def test_gail_learns_to_separate_and_rewards_expert_like_samples():
+  # disc.bounded (default True) is SWIL's: the GAIL discriminator ignores it, so its
+  # reward gap can exceed the 1.0 a tanh-bounded logit would allow
   cfg = _cfg(disc=DiscConfig(hidden=(16,), batch_size=64, learning_rate=3e-3))
+  assert cfg.disc.bounded
   imit = registry.make("gail", cfg, O, A)
   state = imit.init(jax.random.key(0), None)
   update = jax.jit(lambda s, p, e, k: imit.update(s, p, e, k, PolicyContext()))
