@@ -4,7 +4,7 @@
   python experiments/probe_check.py --one-program   # SWIL's own check as the test runs it
 
 Arms, same 2 seeds, `swil_jax.probe.check_config` (2256 env steps): "sac" (ground-truth
-reward: the positive control), "swil" (the defaults), "zero" (SWIL reward x 0) and
+reward: the positive control), "swil" (the old defaults, `--preset old-defaults`), "zero" (SWIL reward x 0) and
 "flipped" (x -1); and SWIL's own check, `probe.swil_check_config` (9000 env steps, the
 potential reward on X = S): "potential", "potential-zero", "potential-flipped". Writes experiments/results/probe_check_point_goal_<platform>.json with
 the final normalized return per seed (eval / demo return) and whether each arm reaches
@@ -27,13 +27,19 @@ from common import provenance  # noqa: E402
 CHECK = 0.45          # tests/test_learning_check.py: CHECK
 SWIL_CHECK = 0.70     # tests/test_learning_check.py: SWIL_CHECK
 # arm: (config builder, algo, reward factor). The first four: `probe.check_config` (2256
-# steps, SWIL defaults); the last three: SWIL's own check, `probe.swil_check_config`.
+# steps) with the old SWIL defaults (config.PRESETS["old-defaults"], as in
+# tests/test_learning_check.py and the committed JSON); the last three: SWIL's own check,
+# `probe.swil_check_config`.
 ARMS = {"sac": ("check", "sac", 1.0), "swil": ("check", "swil", 1.0),
         "zero": ("check", "swil", 0.0), "flipped": ("check", "swil", -1.0),
         "potential": ("swil_check", "swil", 1.0), "potential-zero": ("swil_check", "swil", 0.0),
         "potential-flipped": ("swil_check", "swil", -1.0)}
 THRESHOLD = {"check": CHECK, "swil_check": SWIL_CHECK}
-BUILD = {"check": probe.check_config, "swil_check": probe.swil_check_config}
+def _check_config_old_defaults(demos: str):
+  return config.config_from_dict(config.PRESETS["old-defaults"], base=probe.check_config(demos))
+
+
+BUILD = {"check": _check_config_old_defaults, "swil_check": probe.swil_check_config}
 
 
 def one_program(demos: str, out: dict) -> None:
@@ -74,7 +80,7 @@ def main() -> None:
                         "passes": sum(norm) / 2 >= THRESHOLD[which],
                         "threshold": THRESHOLD[which], "wall_seconds": time.time() - t0}
     print(arm, norm, flush=True)
-  out["config"] = dataclasses.asdict(probe.check_config(demos))
+  out["config"] = dataclasses.asdict(_check_config_old_defaults(demos))
   out["swil_check_config"] = dataclasses.asdict(probe.swil_check_config(demos))
   path = Path(__file__).resolve().parent / "results" / f"probe_check_{probe.NAME}_{out['platform']}.json"
   fileio.atomic_write(path, json.dumps(out, indent=2))
