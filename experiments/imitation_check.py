@@ -127,7 +127,11 @@ PASS_SWIL, PASS_CONTROL = 0.70, 0.40
 DEFAULT_STEPS = 300_000
 # The check's budget (the argparse defaults: UTD 1, SAC nets 64 x 64) and its cells' tag.
 CHECK_UTD, CHECK_HIDDEN = 1.0, 64
-CHECK_TAG = "_utd1-300k-h64"
+# Session 4's budget (the cpu preset's UTD and the config's SAC nets, 150k steps): untagged.
+LEGACY_UTD = common.train.PRESETS["cpu"]["utd_ratio"]
+LEGACY_HIDDEN = config.SACConfig().q_hidden[0]
+LEGACY_STEPS = 150_000
+CHECK_TAG = f"_utd{CHECK_UTD:g}-{DEFAULT_STEPS // 1000}k-h{CHECK_HIDDEN}"
 
 
 def variant_config(env: str, variant: str, arm: str, a: argparse.Namespace):
@@ -135,7 +139,7 @@ def variant_config(env: str, variant: str, arm: str, a: argparse.Namespace):
   base = {"env": {"name": env, "backend": a.backend}, "total_steps": a.steps,
           "eval_every": a.eval_every, "checkpoint_every": 0, "num_demos": 1, "seed": a.seed}
   budget = {k: v for k, v in (("utd_ratio", a.utd), ("num_envs", a.num_envs)) if v is not None}
-  if getattr(a, "hidden", None) is not None:   # SAC's policy and Q nets, [H, H]
+  if a.hidden is not None:   # SAC's policy and Q nets, [H, H]
     budget["sac"] = {"policy_hidden": [a.hidden] * 2, "q_hidden": [a.hidden] * 2}
   merged = common.train.PRESETS["cpu"]
   if over.get("_from") == "cpu":   # a reference or old-defaults: cpu preset + over
@@ -174,7 +178,7 @@ def run_arms_program(env: str, variant: str, arms: list[str], a: argparse.Namesp
     return
   cfg = variant_config(env, variant, "swil", a)   # factor 1: the variant as configured
   factors = [arm_factor(arm) for arm in todo]
-  name = f"{env}_{variant}_{'+'.join(todo)}{tag}".replace("/", "over")
+  name = f"{env}_{variant}_{'+'.join(map(arm_slug, todo))}{tag}"
   run_dir = work / name
   resume = (run_dir / "config.json").exists()
   print(f"[run] {name} seeds={a.seeds} reward_factors={factors} resume={resume}", flush=True)
@@ -216,17 +220,22 @@ def budget_tag(a: argparse.Namespace) -> str:
   """'' for session 4's budget (cpu preset: UTD 0.25, 256 x 256 nets, 150k steps); else
   e.g. '_utd1-300k-h64' (UTD, thousands of steps, -e<envs> and -h<hidden> if not the
   cpu preset's 16 envs and 256 x 256 nets). CHECK_TAG is the check's own budget."""
-  utd = a.utd if a.utd is not None else common.train.PRESETS["cpu"]["utd_ratio"]
-  hidden = getattr(a, "hidden", None) or 256
-  if (utd, a.num_envs, hidden, a.steps) == (0.25, None, 256, 150_000):
+  utd = a.utd if a.utd is not None else LEGACY_UTD
+  hidden = a.hidden if a.hidden is not None else LEGACY_HIDDEN
+  if (utd, a.num_envs, hidden, a.steps) == (LEGACY_UTD, None, LEGACY_HIDDEN, LEGACY_STEPS):
     return ""
   envs = "" if a.num_envs is None else f"-e{a.num_envs}"
-  nets = "" if hidden == 256 else f"-h{hidden}"
+  nets = "" if hidden == LEGACY_HIDDEN else f"-h{hidden}"
   return f"_utd{utd:g}-{a.steps // 1000}k{envs}{nets}"
 
 
+def arm_slug(arm: str) -> str:
+  """An arm's name in file names (x1/256 -> x1over256)."""
+  return arm.replace("/", "over")
+
+
 def cell_name(env: str, variant: str, arm: str, tag: str = "") -> str:
-  return f"{env}_{variant}_{arm.replace('/', 'over')}{tag}"
+  return f"{env}_{variant}_{arm_slug(arm)}{tag}"
 
 
 # The variant whose three-arm run is THE imitation check (unsuffixed JSON/PNG): the one
@@ -339,7 +348,7 @@ def render_table(results_root: Path, cells: Path, env: str) -> str:
   for _, utd, _, p, r in sorted(rows, key=lambda t: t[:3]):
     s = arm_summary(r)
     ctl = {}
-    slug = "_" + r["arm"].replace("/", "over")
+    slug = "_" + arm_slug(r["arm"])
     for arm in ("zero", "flipped"):
       q = p.with_name(p.name.replace(slug, f"_{arm}", 1))
       ctl[arm] = f"{json.loads(q.read_text())['normalized_mean']:.2f}" if q.exists() else "-"
