@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 
 from swil_jax import demos as demos_lib
+from swil_jax.config import EnvConfig, SACConfig, TrainConfig
 from swil_jax.probe import save_goal_demos
 from swil_jax.scripted import pendulum_rollout
 
@@ -35,6 +36,39 @@ if JAX_CACHE_DIR:   # in case jax was imported before this file (its flags read 
   jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 PENDULUM_EPISODE = 200
+
+# One tiny SAC run for test_trace_count, test_policy and test_render (positional
+# inverted_pendulum, 8x8 nets, 2 envs; 3 chunks of 32 env steps after a 32-step prefill,
+# an evaluation and a checkpoint after each chunk). With 2 seeds, the first of the three
+# files to train it compiles the programs; the others find them in the persistent cache
+# (XDIST_GROUPS puts the three files on one worker, so they run one after the other).
+TINY_SAC = TrainConfig(
+    env=EnvConfig(name="inverted_pendulum", backend="positional", episode_length=20),
+    sac=SACConfig(batch_size=16, policy_hidden=(8, 8), q_hidden=(8, 8)),
+    algo="sac", num_envs=2, total_steps=128, learning_starts=32, log_every=32,
+    eval_every=32, eval_episodes=1, buffer_size=128, checkpoint_every=32)
+
+# `pytest -n 2 --dist loadgroup` (README): each file is one xdist group (its module
+# fixtures are built once), apart from the files named here, which share compiled
+# programs or a trained run directory and so run on one worker, in this order.
+XDIST_GROUPS = {"test_policy": "tiny_sac", "test_render": "tiny_sac",
+                "test_trace_count": "tiny_sac"}
+# The groups that take longest (measured: experiments/results/suite_durations_cpu.txt) go to
+# the workers first, so that no worker is left with a long file at the end; the rest
+# follow in file order.
+HEAVY_FIRST = ("test_reliability", "test_sharding", "test_learning_check", "test_arms",
+               "test_train", "tiny_sac", "test_rollout")
+
+
+def pytest_collection_modifyitems(config, items):
+  """Marks each test with its xdist group and puts the HEAVY_FIRST groups first."""
+  def group(item):
+    name = item.module.__name__.rpartition(".")[2]
+    return XDIST_GROUPS.get(name, name)
+  for item in items:
+    item.add_marker(pytest.mark.xdist_group(group(item)))
+  rank = {g: i for i, g in enumerate(HEAVY_FIRST)}
+  items.sort(key=lambda item: rank.get(group(item), len(rank)))   # stable: file order kept
 
 
 def rollout_scripted(num_episodes: int, episode_length: int, seed: int = 0):

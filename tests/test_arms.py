@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 
 from swil_jax import config, train
-from swil_jax.config import ConfigError, DiscConfig, RewardConfig, TrainConfig
+from swil_jax.config import ConfigError, DiscConfig, EnvConfig, RewardConfig, TrainConfig
 from swil_jax.rewards import registry
 from swil_jax.rewards.interface import PolicyContext
 from tests.test_swil_options import _transitions
-from tests.test_train import _strip_time, float64, tiny  # noqa: F401  (float64: a fixture)
+from tests.test_train import _strip_time, tiny
 
 O, A = 3, 2
 CTX = PolicyContext()
@@ -91,41 +91,63 @@ def test_reward_factors_need_swil(pendulum_demos, algo):
     train.train(cfg, reward_factors=(1.0,))   # before the env or any program is built
 
 
-def test_arms_program_equals_separate_runs_and_resumes(pendulum_demos, float64, tmp_path):
+def test_arms_program_equals_separate_runs_and_resumes(goal_demos, x64, tmp_path):
+  """2 arms x 2 seeds in one program (run a * 2 + j: arm a, seed j of a sweep from seed 0).
+  Run 3 (arm -1.0, seed 1) is the config with its reward flipped by `with_reward_factor`
+  and seed 1, run alone: one comparison that a wrong seed (keys of another run) or a wrong
+  arm (factor) would fail. float64: in float32, batched (vmapped) matmuls reassociate sums
+  and ~100 Adam steps amplify that to ~1e-2 relative. point_goal (swil_jax/probe.py, pure
+  jax.numpy) rather than inverted_pendulum: the same programs compile in ~6 s instead of
+  ~30 s (measured, 2-core CPU), and the plumbing checked here does not depend on the env."""
   # relabel False: the reward is stored at collection, so the factor must already be in
   # place for the prefill inside init.
-  cfg = tiny(pendulum_demos, total_steps=456, log_every=100, eval_every=100,
-             checkpoint_every=100)
+  cfg = tiny(goal_demos, env=EnvConfig(name="point_goal", backend="positional",
+                                       episode_length=50),
+             total_steps=456, log_every=100, eval_every=100, checkpoint_every=100)
   cfg = dataclasses.replace(cfg, reward=dataclasses.replace(cfg.reward, relabel=False,
                                                             offset=0.1))
-  arms = train.train(cfg, seeds=1, reward_factors=(1.0, -1.0), out_dir=str(tmp_path / "full"))
-  assert arms.eval_returns.shape == (2, 4)
-  flipped = train.train(config.with_reward_factor(cfg, -1.0), seeds=1)
+  factors = (1.0, -1.0)
+  arms = train.train(cfg, seeds=2, reward_factors=factors, out_dir=str(tmp_path / "full"))
+  assert arms.eval_returns.shape == (4, 4)
   keys = ("q_loss", "policy_loss", "reward_mean", "disc_loss", "alpha", "q_mean")
-  assert len(arms.metrics) == len(flipped.metrics) == 2
-  for ma, mf in zip(arms.metrics, flipped.metrics):
+  assert len(arms.metrics) == 2
+  for m in arms.metrics:
+    for k, v in m.items():
+      assert np.all(np.isfinite(v)), k
     for k in keys:
-      assert len(ma[k + "_per_seed"]) == 2
-      np.testing.assert_allclose(ma[k + "_per_seed"][1], mf[k + "_per_seed"][0], rtol=1e-5,
-                                 atol=1e-7, err_msg=k)
-    np.testing.assert_allclose(ma["eval_return_per_seed"][1], mf["eval_return_per_seed"][0],
-                               rtol=1e-5)
-  np.testing.assert_allclose(arms.eval_returns[1], flipped.eval_returns[0], rtol=1e-5)
-  # the two arms really differ: opposite rewards from the same seed
+      assert len(m[k + "_per_seed"]) == 4, k
   last = arms.metrics[-1]
-  assert np.sign(last["reward_mean_per_seed"][0]) == -np.sign(last["reward_mean_per_seed"][1])
+  # The two seeds of an arm really differ.
+  assert last["q_loss_per_seed"][0] != last["q_loss_per_seed"][1]
+  assert last["q_loss_per_seed"][2] != last["q_loss_per_seed"][3]
+  alone = train.train(config.with_reward_factor(dataclasses.replace(cfg, seed=1), -1.0), seeds=1)
+  assert len(alone.metrics) == 2
+  # Measured: metrics agree to 7e-8 relative, eval returns to 4e-7 relative and params to
+  # 1.1e-7 absolute (flax keeps the params in float32 under x64: float32 rounding).
+  for ma, ms in zip(arms.metrics, alone.metrics):
+    for k in keys:
+      np.testing.assert_allclose(ma[k + "_per_seed"][3], ms[k + "_per_seed"][0], rtol=1e-6,
+                                 atol=1e-7, err_msg=k)
+    np.testing.assert_allclose(ma["eval_return_per_seed"][3], ms["eval_return_per_seed"][0],
+                               rtol=1e-6)
+  np.testing.assert_allclose(arms.eval_returns[3], alone.eval_returns[0], rtol=1e-6)
+  pa = jax.tree.map(lambda x: np.asarray(x[3]), arms.policy_params)
+  ps = jax.tree.map(lambda x: np.asarray(x[0]), alone.policy_params)
+  jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7), pa, ps)
+  # the two arms really differ: opposite rewards from the same seed
+  assert np.sign(last["reward_mean_per_seed"][0]) == -np.sign(last["reward_mean_per_seed"][2])
   # recorded; a resumed arms run equals the uninterrupted one
   stored = json.loads((tmp_path / "full" / "config.json").read_text())
-  assert stored["seeds"] == 1 and stored["reward_factors"] == [1.0, -1.0]
+  assert stored["seeds"] == 2 and stored["reward_factors"] == [1.0, -1.0]
   summary = json.loads((tmp_path / "full" / "summary.json").read_text())
   assert summary["reward_factors"] == [1.0, -1.0]
-  assert len(summary["eval_return_mean_per_seed"]) == 2
-  assert json.loads((tmp_path / "full" / "policy.json").read_text())["seeds"] == 2
+  assert len(summary["eval_return_mean_per_seed"]) == 4
+  assert json.loads((tmp_path / "full" / "policy.json").read_text())["seeds"] == 4
   part = str(tmp_path / "part")
-  train.train(cfg, seeds=1, reward_factors=(1.0, -1.0), out_dir=part, stop_after_chunks=1)
+  train.train(cfg, seeds=2, reward_factors=factors, out_dir=part, stop_after_chunks=1)
   with pytest.raises(ConfigError, match="reward_factors: stored"):
-    train.train(cfg, seeds=1, reward_factors=(1.0, 0.0), out_dir=part, resume=True)
-  resumed = train.train(cfg, seeds=1, reward_factors=(1.0, -1.0), out_dir=part, resume=True)
+    train.train(cfg, seeds=2, reward_factors=(1.0, 0.0), out_dir=part, resume=True)
+  resumed = train.train(cfg, seeds=2, reward_factors=factors, out_dir=part, resume=True)
   assert _strip_time(resumed.metrics) == _strip_time(arms.metrics)
   np.testing.assert_array_equal(resumed.eval_returns, arms.eval_returns)
-  np.testing.assert_array_equal(jnp.asarray(resumed.state.imitation.factor), [1.0, -1.0])
+  np.testing.assert_array_equal(jnp.asarray(resumed.state.imitation.factor), [1, 1, -1, -1])

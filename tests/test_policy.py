@@ -1,8 +1,10 @@
 """Tests for swil_jax.policy on a real (tiny) run directory made by the trainer.
 
 The module fixture trains 2 seeds of plain SAC on positional inverted_pendulum with
-tiny networks (compile dominates: about a minute of CPU). test_render reuses the
-same run directory when it runs in the same session (`tiny_run_dir`).
+tiny networks (conftest.TINY_SAC; compile dominates: about half a minute of CPU).
+test_render reuses the same run directory, and test_trace_count the same compiled
+programs (persistent cache), when they run in the same session (conftest.XDIST_GROUPS
+puts the three files on one xdist worker).
 """
 import json
 import shutil
@@ -16,13 +18,9 @@ from swil_jax import policy
 from swil_jax import rollout
 from swil_jax import sac
 from swil_jax import train
-from swil_jax.config import EnvConfig, SACConfig, TrainConfig
+from conftest import TINY_SAC
 
-TINY = TrainConfig(
-    env=EnvConfig(name="inverted_pendulum", backend="positional", episode_length=20),
-    sac=SACConfig(batch_size=16, policy_hidden=(8, 8), q_hidden=(8, 8)),
-    algo="sac", num_envs=2, total_steps=96, learning_starts=32, log_every=32,
-    eval_every=64, eval_episodes=1, buffer_size=128, checkpoint_every=64)
+TINY = TINY_SAC   # 3 chunks of 32 env steps; the programs of test_trace_count.py
 SEEDS = 2
 RUN_NAME = "tiny_sac_run"
 

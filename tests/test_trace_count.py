@@ -7,6 +7,7 @@ CPU that is seconds to minutes per chunk. Traces are counted on the Python side:
 functions `offpolicy.make_train` returns are wrapped with counters before `jax.jit` sees them.
 """
 import collections
+import functools
 
 import jax
 import numpy as np
@@ -15,18 +16,15 @@ import pytest
 from swil_jax import rollout, train
 from swil_jax.learners import offpolicy
 from swil_jax.rewards import registry
-from swil_jax.config import EnvConfig, SACConfig, TrainConfig
+from conftest import TINY_SAC
 
 # 3 chunks of 32 env steps after a 32-step prefill, an evaluation after each chunk.
-TINY = TrainConfig(
-    env=EnvConfig(name="inverted_pendulum", backend="positional", episode_length=20),
-    sac=SACConfig(batch_size=16, policy_hidden=(8, 8), q_hidden=(8, 8)),
-    algo="sac", num_envs=2, total_steps=128, learning_starts=32, log_every=32,
-    eval_every=32, eval_episodes=1, buffer_size=128, checkpoint_every=32)
+TINY = TINY_SAC
 
 
 def _counting(p: train.Pipeline, counts: collections.Counter) -> train.Pipeline:
   def wrap(name, f):
+    @functools.wraps(f)   # the same name: jit's program (and its persistent-cache key) is f's
     def counted(*args):
       counts[name] += 1   # runs once per trace, never in the compiled program
       return f(*args)
@@ -46,8 +44,10 @@ def counted_make_train(monkeypatch):
   return counts
 
 
-# 2 seeds is the same program shape with a leading seed axis; slow-marked for the suite's time.
-@pytest.mark.parametrize("seeds", [1, pytest.param(2, marks=pytest.mark.slow)])
+# 1 seed is the same program without the leading seed axis; slow-marked for the suite's time.
+# 2 seeds are the programs test_policy.py's run (the same TINY_SAC, the same xdist worker)
+# has put in the persistent compilation cache, and the 2 keys of the test below.
+@pytest.mark.parametrize("seeds", [pytest.param(1, marks=pytest.mark.slow), 2])
 def test_train_traces_chunk_and_evaluate_once(counted_make_train, seeds):
   r = train.train(TINY, seeds=seeds)
   assert r.schedule.num_chunks == 3 and len(r.metrics) == 3

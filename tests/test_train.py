@@ -32,38 +32,8 @@ def _strip_time(lines):
           for m in lines]
 
 
-@pytest.fixture
-def float64():
-  """In float32, batched (vmapped) matmuls reassociate sums and ~100 Adam steps amplify
-  that to ~1e-2 relative; in float64 the same runs agree to ~1e-9 (measured), which
-  checks the seed plumbing exactly."""
-  old = jax.config.jax_enable_x64
-  jax.config.update("jax_enable_x64", True)
-  yield
-  jax.config.update("jax_enable_x64", old)
-
-
-def test_two_seeds_finite_and_vmapped_seed_equals_single_run(pendulum_demos, float64):
-  cfg = tiny(pendulum_demos, total_steps=456, log_every=100, eval_every=100)
-  both = train.train(cfg, seeds=2)
-  assert both.eval_returns.shape == (2, 4)
-  for m in both.metrics:
-    for k, v in m.items():
-      assert np.all(np.isfinite(v)), k
-    assert len(m["q_loss_per_seed"]) == 2
-  # The two seeds really differ.
-  assert both.metrics[-1]["q_loss_per_seed"][0] != both.metrics[-1]["q_loss_per_seed"][1]
-  # Seed index 1 of a sweep from seed 0 is seed 1 run alone.
-  single = train.train(dataclasses.replace(cfg, seed=1), seeds=1)
-  for mb, ms in zip(both.metrics, single.metrics):
-    for k in ("q_loss", "policy_loss", "reward_mean", "disc_loss", "alpha", "q_mean"):
-      np.testing.assert_allclose(mb[k + "_per_seed"][1], ms[k + "_per_seed"][0], rtol=1e-6,
-                                 atol=1e-7, err_msg=k)
-  pa = jax.tree.map(lambda x: np.asarray(x[1]), both.policy_params)
-  ps = jax.tree.map(lambda x: np.asarray(x[0]), single.policy_params)
-  # Params: one element in ~65k differed by 2e-6 relative (3.7e-8 absolute) in float64.
-  jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7), pa, ps)
-  np.testing.assert_allclose(both.eval_returns[1], single.eval_returns[0], rtol=1e-6)
+# The vmapped-seeds check (seed j of a sweep is seed j run alone, float64) is part of
+# tests/test_arms.py's 2-arm x 2-seed program.
 
 
 def test_sac_with_ground_truth_reward_raises_return():
