@@ -8,14 +8,15 @@ JSON line of measured numbers; the assertions are made here on those numbers. Th
 (`four_devices`, a module fixture): Python, JAX and the env are started once, and each
 check reports its own numbers (or its own traceback) to its own test.
 
-Measured differences (JAX_ENABLE_X64=1 in the subprocess, tiny inverted_pendulum
-config of tests/test_train.py, 2 chunks). Under x64 the envs and activations are
-float64 but flax keeps parameters (and Adam states) in float32, so differences are
-float32 rounding of the params carried through training:
-  seeds sharded 2 per device vs all 8 seeds on one device: 2e-8 relative in the losses,
-    6e-8 absolute in the policy params (the per-device program is the batched program
-    with 2 instead of 8 seeds; XLA rounds the two differently, as for vmap vs single
-    seed in test_train.py);
+Measured differences (JAX_ENABLE_X64=1 in the subprocess, tiny config of
+tests/test_train.py, 2 chunks; the seed check on point_goal, the env checks on
+inverted_pendulum). Under x64 the envs and activations are float64 but flax keeps
+parameters (and Adam states) in float32, so differences are float32 rounding of the
+params carried through training:
+  seeds sharded 2 per device vs all 8 seeds on one device: 1e-9 to 3e-8 relative in the
+    losses, 3.3e-7 absolute in the policy params (the per-device program is the batched
+    program with 2 instead of 8 seeds; XLA rounds the two differently, as for vmap vs
+    single seed in tests/test_arms.py);
   envs over 4 devices vs the same 4-shard program vmapped on one device (SWIL): 6e-7
     absolute in params, 2e-7 relative in metrics; SAC alone with params cast to
     float64: 1e-15;
@@ -46,12 +47,18 @@ from jax.sharding import PartitionSpec as P
 sys.path.insert(0, {tests!r})
 from test_train import tiny
 from swil_jax import train as T, rollout
+from swil_jax.config import EnvConfig
 from swil_jax.learners import offpolicy
 from swil_jax.rewards import registry
 assert len(jax.local_devices()) == {devices}, jax.local_devices()
 assert jax.config.jax_enable_x64 == {x64}
 def out(**kw):
   print(json.dumps(kw))
+# The seed and HLO checks' run: tiny SAC on point_goal (swil_jax/probe.py, pure jax.numpy),
+# whose programs compile in a fifth of inverted_pendulum's time; the layout checked does
+# not depend on the env.
+GOAL_SAC = tiny(None, env=EnvConfig(name="point_goal", backend="positional", episode_length=50),
+                total_steps=456, log_every=100, eval_every=100)
 """
 
 
@@ -110,7 +117,7 @@ def _run_parts(parts: list[tuple[str, bool, str]], *, devices: int = 4,
 # ----------------------------------------------------------------------------- seeds
 
 SEEDS_BODY = """
-cfg = tiny(None, total_steps=456, log_every=100, eval_every=100)
+cfg = GOAL_SAC
 sharded = T.train(cfg, seeds=8)                                       # 4 devices, 2 seeds each
 single = T.train(dataclasses.replace(cfg, shard_seeds=False), seeds=8)
 alpha = sharded.state.sac.log_alpha
@@ -137,11 +144,13 @@ def test_seed_sharding_over_four_devices_matches_one_device(four_devices):
   for k, (sharded, single) in r["metrics"].items():
     sharded, single = np.asarray(sharded), np.asarray(single)
     assert sharded.shape == (2, 8) and np.all(np.isfinite(sharded)), k
-    # Measured ~1e-8 (float64 rounding of a 2-seed vs an 8-seed batched program).
+    # Measured up to 2.4e-7 relative (train_env_reward; the losses 1e-9 to 3e-8): rounding
+    # of a 2-seed vs an 8-seed batched program.
     np.testing.assert_allclose(sharded, single, rtol=1e-6, atol=1e-9, err_msg=k)
   assert len(set(np.round(r["metrics"]["q_loss"][0][-1], 6))) == 8   # seeds differ
-  np.testing.assert_array_equal(r["eval"][0], r["eval"][1])          # episode returns (counts)
-  assert r["param_absdiff"] < 1e-6                                   # measured 6e-8
+  # Episode returns: measured 2e-6 absolute on returns up to 33 (float32 env rewards).
+  np.testing.assert_allclose(r["eval"][0], r["eval"][1], rtol=1e-6, atol=1e-9)
+  assert r["param_absdiff"] < 1e-6                                   # measured 3.3e-7
   # 6 seeds cannot split over 4 devices: one device, with a note saying why.
   assert r["fallback_mode"] == "single"
   assert "seeds (6) is not a multiple of the 4 devices" in r["fallback_note"]
@@ -149,7 +158,7 @@ def test_seed_sharding_over_four_devices_matches_one_device(four_devices):
 
 HLO_BODY = """
 import re
-cfg = tiny(None, total_steps=456, log_every=100, eval_every=100)
+cfg = GOAL_SAC
 env = rollout.make_env(cfg.env)
 o, a = rollout.obs_size(env), rollout.action_size(env)
 imit = registry.make("sac", cfg, o, a)
