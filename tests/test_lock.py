@@ -1,7 +1,7 @@
 """The run-directory lock (swil_jax/runlock.py, issue 15 item 7).
 
 Part 1 locks directories from this process and from tiny `python -c` holders (no JAX, ~1 s).
-Part 2 runs the real CLI on the tiny inverted_pendulum config of test_reliability.py (its
+Part 2 runs the real CLI on the tiny point_goal config of test_reliability.py (its
 `cli` fixture: a persistent compilation cache, XLA's lowest optimization level): a trainer
 held at a gate (stdin) right before its first compiled chunk keeps the lock while a second
 trainer is refused; a SIGKILLed trainer's stale lock does not block `--resume`.
@@ -140,9 +140,9 @@ sys.exit(cli.main(sys.argv[1:]))
 
 
 @pytest.fixture(scope="module")
-def short_config(pendulum_demos, tmp_path_factory) -> Path:
+def short_config(goal_demos, tmp_path_factory) -> Path:
   f = tmp_path_factory.mktemp("lock_cfg") / "short.json"
-  f.write_text(json.dumps(dict(_tiny_config(pendulum_demos),
+  f.write_text(json.dumps(dict(_tiny_config(goal_demos),
                                total_steps=PREFILL + NUM_CHUNKS * CHUNK_STEPS)))
   return f
 

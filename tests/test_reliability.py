@@ -1,7 +1,7 @@
 """Reliability (issue 7): checkpoints, exact resume after SIGKILL, divergence, input validation.
 
 Part 1 tests `swil_jax.checkpoint` alone on small pytrees (seconds). Part 2 runs the real
-CLI in subprocesses on a tiny inverted_pendulum SWIL config; those share one persistent
+CLI in subprocesses on a tiny point_goal SWIL config; those share one persistent
 JAX compilation cache (module fixture) and use XLA's lowest CPU optimization level, which
 cuts the first compile from ~65 s to ~20 s on this machine. Every run of a comparison
 uses the same flags, so "bitwise equal" still compares two runs of one program.
@@ -234,16 +234,20 @@ def test_tensorboard_hides_the_killed_runs_tail_on_resume(tmp_path):
 
 # ============================================================================ part 2: the CLI
 
-# 12 chunks of 200 env steps after a 256-step prefill; a checkpoint every chunk, 3 kept;
+# 12 chunks of 400 env steps after a 256-step prefill; a checkpoint every chunk, 3 kept;
 # evaluations at chunks 5, 10 and 12 (so a resume crosses an eval whose key must derive
-# from the chunk index, not from how many evals this process ran).
-NUM_CHUNKS, CHUNK_STEPS, PREFILL = 12, 200, 256
+# from the chunk index, not from how many evals this process ran). The env is point_goal
+# (swil_jax/probe.py, pure jax.numpy; `goal_demos`): a CLI run compiles in ~8 s instead of
+# inverted_pendulum's ~45 s (measured, cache cold) and traces in ~1 s instead of ~8 s (every
+# run). A chunk takes 0.1-0.2 s (measured): the window in which the signal tests' signal
+# lands, as it was with inverted_pendulum's 200-step chunks.
+NUM_CHUNKS, CHUNK_STEPS, PREFILL = 12, 400, 256
 TIMING = ("steps_per_sec", "chunk_seconds")
 
 
 def _tiny_config(demos: str) -> dict:
   return {
-      "env": {"name": "inverted_pendulum", "backend": "positional", "episode_length": 200},
+      "env": {"name": "point_goal", "backend": "positional", "episode_length": 50},
       "algo": "swil", "demos": demos, "num_demos": 4, "num_envs": 4,
       "total_steps": PREFILL + NUM_CHUNKS * CHUNK_STEPS, "learning_starts": PREFILL,
       "log_every": CHUNK_STEPS, "eval_every": 5 * CHUNK_STEPS, "checkpoint_every": CHUNK_STEPS,
@@ -302,11 +306,11 @@ sys.exit(cli.main(sys.argv[1:]))
 
 
 @pytest.fixture(scope="module")
-def full_run(cli, pendulum_demos, tmp_path_factory):
+def full_run(cli, goal_demos, tmp_path_factory):
   """The uninterrupted reference run (and its config file)."""
   root = tmp_path_factory.mktemp("runs")
   cfg_file = root / "tiny.json"
-  cfg_file.write_text(json.dumps(_tiny_config(pendulum_demos)))
+  cfg_file.write_text(json.dumps(_tiny_config(goal_demos)))
   rc, _, err = cli.run("--config", cfg_file, "--out", root / "full")
   assert rc == 0, err[-3000:]
   return root / "full", cfg_file
