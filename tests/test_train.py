@@ -79,7 +79,7 @@ def _cli(*args, timeout=600):   # a hang guard, not a speed check
   return p.returncode, p.stderr, "Compiling " in p.stderr
 
 
-@pytest.mark.parametrize("args, message", [
+BAD_ARGS = [
     (["--env", "pong"], "unknown env 'pong'"),
     (["--env", "hopper", "--backend", "warp9"], "unknown backend 'warp9'"),
     (["--algo", "gail2"], "unknown algo 'gail2'"),
@@ -94,23 +94,61 @@ def _cli(*args, timeout=600):   # a hang guard, not a speed check
     (["--algo", "gail-ppo", "--ppo.clip_eps", "-1"], "ppo.clip_eps must be a positive number"),
     (["--algo", "bc", "--bc.num_steps", "0"], "bc.num_steps must be a positive integer"),
     (["--algo", "dac", "--baselines.pwil_beta", "0"], "baselines.pwil_beta must be a positive"),
-])
-def test_cli_rejects_bad_values_before_compiling(args, message):
-  rc, err, compiled = _cli(*args)
-  assert rc == 2 and message in err, err
-  assert not compiled, err   # import + validation only; nothing is built or compiled
+]
+
+# The CLI's main() on each argument list, in ONE Python (one import of jax and brax instead
+# of one per case: ~5 s each), with a marker line on stderr before each case. JAX's
+# "Compiling ..." log lines go to the same stderr, in order, so each case's segment holds
+# its own messages and compilations. A case that compiled something would show it in its
+# own segment; a later case could only miss a compilation that an earlier case made and
+# showed, so all segments clean means no case compiled anything.
+_CLI_CASES = """
+import json, sys
+from swil_jax import cli
+for i, args in enumerate(json.loads(sys.argv[1])):
+  print(f"@@ case {i}", file=sys.stderr, flush=True)
+  try:
+    code = cli.main(args)
+  except SystemExit as e:
+    code = e.code
+  sys.stderr.flush()
+  print(f"@@ exit {i} {code}", file=sys.stderr, flush=True)
+print("@@ control", file=sys.stderr, flush=True)
+import jax.numpy as jnp
+print(jnp.ones(3) + 1)
+"""
 
 
-def test_compile_log_that_the_cli_checks_above_read_is_visible():
-  """Positive control for `not compiled`: after the CLI's own setup (main() on bad input,
-  whatever it filters), a compilation still prints its "Compiling ..." line."""
-  code = ("import jax.numpy as jnp\nfrom swil_jax import cli\n"
-          "try:\n  cli.main(['--num_envs', '0'])\nexcept SystemExit:\n  pass\n"
-          "print(jnp.ones(3) + 1)\n")
-  p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600,
+@pytest.fixture(scope="module")
+def bad_cli_runs() -> dict:
+  """{"runs": [(exit code, stderr segment)] of BAD_ARGS in order, "control": the stderr
+  after them, of one compilation} (see _CLI_CASES)."""
+  p = subprocess.run([sys.executable, "-c", _CLI_CASES, json.dumps([a for a, _ in BAD_ARGS])],
+                     capture_output=True, text=True, timeout=600,
                      env={"JAX_PLATFORMS": "cpu", "PATH": "", "JAX_LOG_COMPILES": "1"})
-  assert p.returncode == 0 and "num_envs must be a positive integer" in p.stderr, p.stderr
-  assert "Compiling " in p.stderr, p.stderr
+  assert p.returncode == 0, p.stderr[-3000:]
+  runs = []
+  for i in range(len(BAD_ARGS)):
+    seg = p.stderr.split(f"@@ case {i}\n", 1)[1].split(f"@@ exit {i} ", 1)
+    runs.append((int(seg[1].split("\n", 1)[0]), seg[0]))
+  assert p.stdout.strip() == "[2. 2. 2.]", p.stdout
+  return {"runs": runs, "control": p.stderr.split("@@ control\n", 1)[1]}
+
+
+@pytest.mark.parametrize("case", range(len(BAD_ARGS)),
+                         ids=[f"{' '.join(a)} -> {m}" for a, m in BAD_ARGS])
+def test_cli_rejects_bad_values_before_compiling(bad_cli_runs, case):
+  rc, err = bad_cli_runs["runs"][case]
+  assert rc == 2 and BAD_ARGS[case][1] in err, err
+  assert "Compiling " not in err, err   # import + validation only; nothing is built or compiled
+
+
+def test_compile_log_that_the_cli_checks_above_read_is_visible(bad_cli_runs):
+  """Positive control for `not compiled`: after the CLI's own setup (main() on the bad
+  inputs above, whatever it filters), a compilation in the same process still prints its
+  "Compiling ..." line."""
+  assert "num_envs must be a positive integer" in bad_cli_runs["runs"][3][1]
+  assert "Compiling " in bad_cli_runs["control"], bad_cli_runs["control"]
 
 
 def test_cli_refuses_existing_run_dir(tmp_path):
@@ -128,8 +166,10 @@ def test_config_rejects_unknown_keys():
 
 def test_checkpoint_every_zero_writes_no_checkpoint_and_the_same_run(tmp_path):
   """checkpoint_every=0 (table1's default: a 5-seed humanoid replay is ~10 GB) saves
-  nothing, not even the final step, and trains exactly the same run."""
-  cfg = tiny(total_steps=756)
+  nothing, not even the final step, and trains exactly the same run (on point_goal, whose
+  programs compile in seconds)."""
+  cfg = tiny(total_steps=756, env=EnvConfig(name="point_goal", backend="positional",
+                                            episode_length=50))
   off = train.train(dataclasses.replace(cfg, checkpoint_every=0), out_dir=str(tmp_path / "off"))
   on = train.train(cfg, out_dir=str(tmp_path / "on"))
   assert on.schedule.checkpoint_every_chunks >= 1 and off.schedule.checkpoint_every_chunks == 0
