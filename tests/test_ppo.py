@@ -122,11 +122,12 @@ def _run(cfg, ppo_cfg, demos, seeds=1, evaluate=True):
   return pipe, state, lines
 
 
-def test_gail_ppo_pipeline_runs_with_finite_metrics(pendulum_demos):
-  cfg = _cfg()
+def test_gail_ppo_pipeline_runs_with_finite_metrics(goal_demos):
+  # point_goal (swil_jax/probe.py, pure jax.numpy): the pipeline and its evaluation compile
+  # in seconds (inverted_pendulum's evaluation alone took ~20 s).
+  cfg = _cfg(env=EnvConfig(name="point_goal", backend="positional", episode_length=50))
   pcfg = ppo.PPOConfig(unroll_length=8, num_minibatches=2, num_epochs=2, value_hidden=(16,))
-  # (Evaluation is left to the slow test: its compile alone takes ~20 s here.)
-  pipe, state, lines = _run(cfg, pcfg, pendulum_demos, evaluate=False)
+  pipe, state, lines = _run(cfg, pcfg, goal_demos)
   s = pipe.schedule
   sizes = ppo.make_sizes(cfg, True, pcfg)
   # 4 envs x 8 steps = 32 per iteration, 2 iterations per 64-step chunk, 2 chunks;
@@ -135,9 +136,10 @@ def test_gail_ppo_pipeline_runs_with_finite_metrics(pendulum_demos):
   assert (sizes.rollout_size, sizes.iters_per_chunk, sizes.disc_updates_per_iter,
           sizes.sgd_steps_per_iter, sizes.minibatch_size) == (32, 2, 1, 4, 16)
   assert int(state.env_steps[0]) == 128
-  for m, _ in lines:
+  for m, returns in lines:
     for k, v in m.items():
       assert np.all(np.isfinite(v)), k
+    assert returns.shape == (1, 2) and np.all(np.isfinite(returns)), returns
   m = lines[-1][0]
   assert {"disc_loss", "ppo_policy_loss", "ppo_value_loss", "reward_mean"} <= set(m)
   assert float(m["reward_min"][0]) >= 0.0   # softplus(logit) > 0
