@@ -1,4 +1,5 @@
-"""Shared fixtures: a scripted inverted-pendulum expert and its demonstrations."""
+"""Shared fixtures (scripted inverted_pendulum and point_goal demos), the persistent XLA cache,
+the shared tiny SAC config and the xdist groups of `pytest -n 2 --dist loadgroup`."""
 import os
 from pathlib import Path
 
