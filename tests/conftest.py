@@ -37,6 +37,9 @@ if JAX_CACHE_DIR:   # in case jax was imported before this file (its flags read 
   jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 PENDULUM_EPISODE = 200
+# The plumbing tests' env (swil_jax/probe.py, pure jax.numpy): its programs compile in a fifth
+# of inverted_pendulum's time; episodes of the `goal_demos` length.
+GOAL_ENV = EnvConfig(name="point_goal", backend="positional", episode_length=50)
 
 # One tiny SAC run for test_trace_count, test_policy and test_render (positional
 # inverted_pendulum, 8x8 nets, 2 envs; 3 chunks of 32 env steps after a 32-step prefill,

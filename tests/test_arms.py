@@ -15,10 +15,11 @@ import numpy as np
 import pytest
 
 from swil_jax import config, train
-from swil_jax.config import ConfigError, DiscConfig, EnvConfig, RewardConfig, TrainConfig
+from swil_jax.config import ConfigError, DiscConfig, RewardConfig, TrainConfig
 from swil_jax.rewards import registry
 from swil_jax.rewards.interface import PolicyContext
 from tests.test_swil_options import _transitions
+from conftest import GOAL_ENV
 from tests.test_train import _strip_time, tiny
 
 O, A = 3, 2
@@ -101,9 +102,8 @@ def test_arms_program_equals_separate_runs_and_resumes(goal_demos, x64, tmp_path
   ~30 s (measured, 2-core CPU), and the plumbing checked here does not depend on the env."""
   # relabel False: the reward is stored at collection, so the factor must already be in
   # place for the prefill inside init.
-  cfg = tiny(goal_demos, env=EnvConfig(name="point_goal", backend="positional",
-                                       episode_length=50),
-             total_steps=456, log_every=100, eval_every=100, checkpoint_every=100)
+  cfg = tiny(goal_demos, env=GOAL_ENV, total_steps=456, log_every=100, eval_every=100,
+             checkpoint_every=100)
   cfg = dataclasses.replace(cfg, reward=dataclasses.replace(cfg.reward, relabel=False,
                                                             offset=0.1))
   factors = (1.0, -1.0)

@@ -12,6 +12,7 @@ from swil_jax.learners import ppo
 from swil_jax.rewards import registry
 from swil_jax import sac as sac_lib
 from swil_jax.config import DiscConfig, EnvConfig, SACConfig, TrainConfig
+from conftest import GOAL_ENV
 
 
 def _gae_numpy(r, v, v_next, term, done, gamma, lam):
@@ -125,7 +126,7 @@ def _run(cfg, ppo_cfg, demos, seeds=1, evaluate=True):
 def test_gail_ppo_pipeline_runs_with_finite_metrics(goal_demos):
   # point_goal (swil_jax/probe.py, pure jax.numpy): the pipeline and its evaluation compile
   # in seconds (inverted_pendulum's evaluation alone took ~20 s).
-  cfg = _cfg(env=EnvConfig(name="point_goal", backend="positional", episode_length=50))
+  cfg = _cfg(env=GOAL_ENV)
   pcfg = ppo.PPOConfig(unroll_length=8, num_minibatches=2, num_epochs=2, value_hidden=(16,))
   pipe, state, lines = _run(cfg, pcfg, goal_demos)
   s = pipe.schedule

@@ -47,7 +47,7 @@ from jax.sharding import PartitionSpec as P
 sys.path.insert(0, {tests!r})
 from test_train import tiny
 from swil_jax import train as T, rollout
-from swil_jax.config import EnvConfig
+from conftest import GOAL_ENV
 from swil_jax.learners import offpolicy
 from swil_jax.rewards import registry
 assert len(jax.local_devices()) == {devices}, jax.local_devices()
@@ -57,8 +57,7 @@ def out(**kw):
 # The seed and HLO checks' run: tiny SAC on point_goal (swil_jax/probe.py, pure jax.numpy),
 # whose programs compile in a fifth of inverted_pendulum's time; the layout checked does
 # not depend on the env.
-GOAL_SAC = tiny(None, env=EnvConfig(name="point_goal", backend="positional", episode_length=50),
-                total_steps=456, log_every=100, eval_every=100)
+GOAL_SAC = tiny(None, env=GOAL_ENV, total_steps=456, log_every=100, eval_every=100)
 """
 
 

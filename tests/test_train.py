@@ -10,6 +10,7 @@ import pytest
 
 from swil_jax import train
 from swil_jax.config import DiscConfig, EnvConfig, RewardConfig, SACConfig, TrainConfig
+from conftest import GOAL_ENV
 
 
 def tiny(demos: str | None = None, **kw) -> TrainConfig:
@@ -70,12 +71,16 @@ def test_resumed_run_reproduces_uninterrupted_run(pendulum_demos, tmp_path):
                jax.device_get(resumed.policy_params))
 
 
+# The CLI subprocesses' whole environment: JAX_LOG_COMPILES=1 logs a "Compiling ..." line to
+# stderr for every XLA compilation (an event, not a clock).
+CLI_ENV = {"JAX_PLATFORMS": "cpu", "PATH": "", "JAX_LOG_COMPILES": "1"}
+
+
 def _cli(*args, timeout=600):   # a hang guard, not a speed check
   """(exit code, stderr, whether anything was compiled): JAX_LOG_COMPILES=1 makes JAX log
   a "Compiling ..." line to stderr for every XLA compilation (an event, not a clock)."""
   p = subprocess.run([sys.executable, "-m", "swil_jax.train", *args], capture_output=True,
-                     text=True, timeout=timeout,
-                     env={"JAX_PLATFORMS": "cpu", "PATH": "", "JAX_LOG_COMPILES": "1"})
+                     text=True, timeout=timeout, env=CLI_ENV)
   return p.returncode, p.stderr, "Compiling " in p.stderr
 
 
@@ -125,7 +130,7 @@ def bad_cli_runs() -> dict:
   after them, of one compilation} (see _CLI_CASES)."""
   p = subprocess.run([sys.executable, "-c", _CLI_CASES, json.dumps([a for a, _ in BAD_ARGS])],
                      capture_output=True, text=True, timeout=600,
-                     env={"JAX_PLATFORMS": "cpu", "PATH": "", "JAX_LOG_COMPILES": "1"})
+                     env=CLI_ENV)
   assert p.returncode == 0, p.stderr[-3000:]
   runs = []
   for i in range(len(BAD_ARGS)):
@@ -168,8 +173,7 @@ def test_checkpoint_every_zero_writes_no_checkpoint_and_the_same_run(tmp_path):
   """checkpoint_every=0 (table1's default: a 5-seed humanoid replay is ~10 GB) saves
   nothing, not even the final step, and trains exactly the same run (on point_goal, whose
   programs compile in seconds)."""
-  cfg = tiny(total_steps=756, env=EnvConfig(name="point_goal", backend="positional",
-                                            episode_length=50))
+  cfg = tiny(total_steps=756, env=GOAL_ENV)
   off = train.train(dataclasses.replace(cfg, checkpoint_every=0), out_dir=str(tmp_path / "off"))
   on = train.train(cfg, out_dir=str(tmp_path / "on"))
   assert on.schedule.checkpoint_every_chunks >= 1 and off.schedule.checkpoint_every_chunks == 0
