@@ -108,6 +108,10 @@ _SINGLE = ("relabel", "nearest", "unbounded", "expert-label-1", "max-sw", "alpha
 VARIANTS.update({f"unit-{k}": common.train._merge(VARIANTS["authors-unit-weight"],
                                                   VARIANTS[f"authors-{k}"]) for k in _SINGLE})
 ARMS = {"swil": 1.0, "zero": 0.0, "flipped": -1.0}
+# The reference arm "sac": the SWIL reward zeroed and the env's own reward added (train's
+# env_reward_factors): SAC on the env reward with the same seeds, SAC settings and budget,
+# in the same program; what the budget allows a reward to reach.
+ENV_ARMS = {"sac": (0.0, 1.0)}
 # An extra arm "x<a>" or "x<a>/<b>" multiplies the variant's reward by a or a/b: a reward-
 # scale row of the ablation in the same program (e.g. authors-unit-weight's x1/256 is the
 # authors' 1/n atom weights at n = 256 atoms: that weight only divides the reward by n).
@@ -115,15 +119,24 @@ _SCALED_ARM = re.compile(r"x(\d+(?:\.\d+)?)(?:/(\d+(?:\.\d+)?))?")
 
 
 def arm_factor(arm: str) -> float:
-  """The reward factor of an arm: ARMS, or a scaled arm x<a>[/<b>] (a / b)."""
+  """The reward factor of an arm: ARMS, ENV_ARMS, or a scaled arm x<a>[/<b>] (a / b)."""
   if arm in ARMS:
     return ARMS[arm]
+  if arm in ENV_ARMS:
+    return ENV_ARMS[arm][0]
   m = _SCALED_ARM.fullmatch(arm)
   if m is None or float(m.group(1)) == 0 or (m.group(2) is not None and float(m.group(2)) == 0):
-    raise ValueError(f"unknown arm {arm!r}; valid: {', '.join(ARMS)}, or x<a>[/<b>] "
+    raise ValueError(f"unknown arm {arm!r}; valid: {', '.join([*ARMS, *ENV_ARMS])}, or x<a>[/<b>] "
                      "(the reward times a/b, a and b positive, e.g. x4 or x1/256)")
   return float(m.group(1)) / (float(m.group(2)) if m.group(2) else 1.0)
+
+
+def arm_env_factor(arm: str) -> float:
+  """The weight of the env's own reward in an arm (0 but for ENV_ARMS)."""
+  return ENV_ARMS[arm][1] if arm in ENV_ARMS else 0.0
 PASS_SWIL, PASS_CONTROL = 0.70, 0.40
+# Against the same program's SAC reference arm: SWIL's mean >= PASS_REFERENCE x its.
+PASS_REFERENCE = 0.8
 DEFAULT_STEPS = 300_000
 # The check's budget (the argparse defaults: UTD 1, SAC nets 64 x 64) and its cells' tag.
 CHECK_UTD, CHECK_HIDDEN = 1.0, 64
@@ -178,12 +191,16 @@ def run_arms_program(env: str, variant: str, arms: list[str], a: argparse.Namesp
     return
   cfg = variant_config(env, variant, "swil", a)   # factor 1: the variant as configured
   factors = [arm_factor(arm) for arm in todo]
+  env_factors = [arm_env_factor(arm) for arm in todo]
+  env_factors = env_factors if any(env_factors) else None
   name = f"{env}_{variant}_{'+'.join(map(arm_slug, todo))}{tag}"
   run_dir = work / name
   resume = (run_dir / "config.json").exists()
-  print(f"[run] {name} seeds={a.seeds} reward_factors={factors} resume={resume}", flush=True)
+  print(f"[run] {name} seeds={a.seeds} reward_factors={factors} env_reward_factors="
+        f"{env_factors} resume={resume}", flush=True)
   t0 = time.time()
-  result = common.train.train(cfg, seeds=a.seeds, reward_factors=factors, out_dir=str(run_dir),
+  result = common.train.train(cfg, seeds=a.seeds, reward_factors=factors,
+                              env_reward_factors=env_factors, out_dir=str(run_dir),
                               resume=resume, progress=True)
   wall = time.time() - t0
   summary = json.loads((run_dir / "summary.json").read_text())
@@ -201,7 +218,9 @@ def run_arms_program(env: str, variant: str, arms: list[str], a: argparse.Namesp
                                 metrics=arm_lines, wall=wall / len(todo))
     record.update({
         "variant": variant, "arm": arm, "budget": tag,
+        "env_reward_factor": arm_env_factor(arm),
         "one_program": {"run": name, "arms": todo, "reward_factors": factors,
+                        "env_reward_factors": env_factors,
                         "runs": [lo, hi], "wall_seconds": wall},
     })
     keep = cells / "runs" / cell
@@ -273,10 +292,22 @@ def write_summary(results_root: Path, cells: Path, env: str, variant: str,
   recs = {arm: cells / f"{cell_name(env, variant, arm, tag)}.json" for arm in ARMS}
   if not all(p.exists() for p in recs.values()):
     return None
+  ref = cells / f"{cell_name(env, variant, 'sac', tag)}.json"
+  if ref.exists():
+    recs["sac"] = ref
   recs = {arm: json.loads(p.read_text()) for arm, p in recs.items()}
   first = recs["swil"]
   arms = {arm: arm_summary(r) for arm, r in recs.items()}
   s, z, f = (arms[k]["normalized_mean"] for k in ("swil", "zero", "flipped"))
+  reference = None
+  if "sac" in arms:   # SWIL >= 0.8 x the reference; controls <= 0.40 and < half of SWIL
+    r = arms["sac"]["normalized_mean"]
+    reference = {"sac_normalized_mean": r, "swil_over_sac": s / r if r > 0 else None,
+                 "criteria": {"swil_over_sac_at_least": PASS_REFERENCE,
+                              "controls_at_most": PASS_CONTROL,
+                              "controls_below_swil_times": 0.5},
+                 "passed": bool(r > 0 and s >= PASS_REFERENCE * r and
+                                max(z, f) <= PASS_CONTROL and max(z, f) < 0.5 * s)}
   out = {
       "env": env, "variant": variant, "platform": first["platform"], "device": first["device"],
       "versions": first["versions"], "seeds": first["seeds"], "env_steps": first["env_steps"],
@@ -287,12 +318,16 @@ def write_summary(results_root: Path, cells: Path, env: str, variant: str,
       "arms": arms,
       "criteria": {"swil_mean_at_least": PASS_SWIL, "controls_at_most": PASS_CONTROL},
       "passed": bool(s >= PASS_SWIL and z <= PASS_CONTROL and f <= PASS_CONTROL),
+      "against_reference": reference,
       "command": first["command"],
   }
   path = summary_path(results_root, env, first["platform"], variant, tag)
   fileio.atomic_write(path, json.dumps(out, indent=2))
   plot_arms(out, path.with_suffix(".png"))
-  print(f"[summary] {path}: swil {s:.2f}, zero {z:.2f}, flipped {f:.2f}, passed={out['passed']}")
+  ref = (f", sac {reference['sac_normalized_mean']:.2f} (passed vs it: {reference['passed']})"
+         if reference else "")
+  print(f"[summary] {path}: swil {s:.2f}, zero {z:.2f}, flipped {f:.2f}{ref}, "
+        f"passed={out['passed']}")
   return out
 
 
@@ -301,7 +336,7 @@ def plot_arms(summary: dict, png: Path) -> None:
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
   fig, ax = plt.subplots(figsize=(6.4, 4.0))
-  for (arm, rec), color in zip(summary["arms"].items(), ("C0", "C3", "C7")):
+  for (arm, rec), color in zip(summary["arms"].items(), ("C0", "C3", "C7", "C2")):
     steps = np.array(rec["curve"]["env_steps"])
     norm = np.array(rec["curve"]["normalized_per_seed"])   # [seeds, evals]
     for row in norm:
@@ -373,7 +408,9 @@ def main() -> None:
   p.add_argument("--backend", default="mjx")
   p.add_argument("--variants", default=CHECK_VARIANT,
                  help=f"comma-separated: {', '.join(VARIANTS)}")
-  p.add_argument("--arms", default="swil,zero,flipped")
+  p.add_argument("--arms", default="swil,zero,flipped,sac",
+                 help="swil, its controls zero and flipped, the reference sac (SAC on the "
+                      "env reward), scaled arms x<a>[/<b>]; all in one program")
   p.add_argument("--seeds", type=int, default=2)
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--steps", type=int, default=DEFAULT_STEPS)

@@ -158,20 +158,22 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         stored = json.loads(cfg_path.read_text())
         cfg, seeds = config_from_dict(stored["config"]), int(stored["seeds"])
         reward_factors = stored.get("reward_factors")   # train(reward_factors=...) runs
+        env_reward_factors = stored.get("env_reward_factors")
       except (OSError, ValueError, KeyError, TypeError) as e:
         if isinstance(e, ConfigError):
           raise
         raise ConfigError(f"--resume: cannot read {cfg_path}: {type(e).__name__}: {e}")
     else:
       cfg = config_from_args(ns)
-      seeds, reward_factors = ns.seeds, None
+      seeds, reward_factors, env_reward_factors = ns.seeds, None, None
   except ConfigError as e:   # train() validates the config (a ConfigError exits 2 below)
     parser.exit(2, f"error: {e}\n")
   from swil_jax.checkpoint import CheckpointError, DiskFull
   from swil_jax.demos import DemoError
   from swil_jax.runlog import resume_command
   try:
-    result = train_lib.train(cfg, seeds=seeds, reward_factors=reward_factors, out_dir=ns.out,
+    result = train_lib.train(cfg, seeds=seeds, reward_factors=reward_factors,
+                             env_reward_factors=env_reward_factors, out_dir=ns.out,
                              resume=ns.resume,
                              progress=not ns.no_progress, wandb=ns.wandb)
   except (ConfigError, FileExistsError, DemoError, CheckpointError) as e:

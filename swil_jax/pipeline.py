@@ -82,6 +82,7 @@ class RunInit(NamedTuple):
   """
   key: jax.Array
   reward_factor: jax.Array    # scalar per run: imit.set_reward_factor before the prefill
+  env_reward_factor: jax.Array  # scalar per run: weight of the env reward added to it
 
 
 class Pipeline(NamedTuple):
@@ -93,6 +94,9 @@ class Pipeline(NamedTuple):
   chunk: Callable[[TrainState, Transition], tuple[TrainState, dict]]
   evaluate: Callable[[TrainState, jax.Array], jax.Array]
   schedule: Schedule
+  # The learner's one-seed stage functions, un-jitted (offpolicy.Stages), for profiling
+  # (experiments/profile_step.py); None where a learner exposes none. Not compiled.
+  stages: Optional[Any] = None
 
 
 # A learner: make_pipeline(cfg, env, eval_env, imit, **kw) -> Pipeline for one seed.

@@ -306,6 +306,60 @@ def evaluate_episodes(env: Env, policy_fn: Callable[[jax.Array], jax.Array],
   return returns, lengths
 
 
+# Index of the root's forward (x) velocity in each locomotion env's Brax observation
+# (positions without the root's x (and y), then velocities: qvel[0] is the root's x
+# velocity, the slide joint's for hopper, walker2d and halfcheetah, the free joint's for
+# ant and humanoid). The behaviour figure of a learning check reads it the same way from
+# the policy's episodes and from the demonstrations.
+FORWARD_VELOCITY_OBS_INDEX = {"hopper": 5, "walker2d": 8, "halfcheetah": 8, "ant": 13,
+                              "humanoid": 22}
+
+
+def evaluate_behaviour(env: Env, policy_fn: Callable[[jax.Array], jax.Array],
+                       key: jax.Array, *, num_episodes: int, episode_length: int,
+                       velocity_index: int) -> tuple[jax.Array, jax.Array, jax.Array]:
+  """Returns, lengths and mean forward velocity of `policy_fn`'s episodes.
+
+  The episodes of `evaluate_episodes` (base env, no auto-reset, each until its first
+  done or the time limit, action_repeat 1); the velocity is obs[velocity_index] of the
+  observations the policy acted on, averaged over each episode's own steps.
+
+  Args:
+    env: an env from `make_env` or a bare Brax env.
+    policy_fn: obs [N, O] -> action [N, A], deterministic.
+    key: PRNG key for the N initial states.
+    num_episodes: N.
+    episode_length: time limit in base-env steps.
+    velocity_index: the observation entry read as forward velocity
+      (FORWARD_VELOCITY_OBS_INDEX[env name]).
+
+  Returns:
+    (returns [N] float32, lengths [N] int32, mean forward velocity [N] float32).
+  """
+  if num_episodes < 1 or episode_length < 1:
+    raise ValueError('num_episodes and episode_length must be >= 1, got '
+                     f'{num_episodes} and {episode_length}')
+  base = env.unwrapped
+  state = jax.vmap(base.reset)(_raw_keys(key, num_episodes))
+  batched_step = jax.vmap(base.step)
+
+  def body(carry, _):
+    state, active, returns, lengths, velocity = carry
+    velocity = velocity + active * state.obs[:, velocity_index]
+    nstate = batched_step(state, policy_fn(state.obs))
+    returns = returns + active * nstate.reward
+    lengths = lengths + active.astype(jnp.int32)
+    active = active * (1.0 - nstate.done.astype(jnp.float32))
+    return (_strong(nstate), active, returns, lengths, velocity), None
+
+  zeros = jnp.zeros((num_episodes,), jnp.float32)
+  carry = (_strong(state), jnp.ones((num_episodes,), jnp.float32), zeros,
+           jnp.zeros((num_episodes,), jnp.int32), zeros)
+  (_, _, returns, lengths, velocity), _ = jax.lax.scan(body, carry, None,
+                                                       length=episode_length)
+  return returns, lengths, velocity / jnp.maximum(lengths, 1).astype(jnp.float32)
+
+
 def evaluate(env: Env, policy_fn: Callable[[jax.Array], jax.Array],
              key: jax.Array, *, num_episodes: int, episode_length: int
              ) -> jax.Array:

@@ -160,10 +160,11 @@ class RunDir:
   """Owns the files of one run directory."""
 
   def __init__(self, out_dir: str, *, cfg: Any, seeds: int, resume: bool, wandb: bool = False,
-               checked: bool = False, reward_factors: Optional[Sequence[float]] = None):
+               checked: bool = False, reward_factors: Optional[Sequence[float]] = None,
+               env_reward_factors: Optional[Sequence[float]] = None):
     """checked: `check_run_dir(out_dir, resume=resume)` already passed (train() runs it
     before the env build, so a bad --out fails fast); else it runs here.
-    reward_factors: train()'s (checked) factors, or None."""
+    reward_factors, env_reward_factors: train()'s (checked) factors, or None."""
     from swil_jax.checkpoint import Checkpointer
     if not checked:
       check_run_dir(out_dir, resume=resume)
@@ -173,11 +174,15 @@ class RunDir:
     record = {"config": dataclasses.asdict(cfg), "seeds": seeds}
     if reward_factors is not None:
       record["reward_factors"] = [float(f) for f in reward_factors]
+    if env_reward_factors is not None:
+      record["env_reward_factors"] = [float(f) for f in env_reward_factors]
     self.reward_factors = record.get("reward_factors")
+    self.env_reward_factors = record.get("env_reward_factors")
     self.runs = seeds * (len(reward_factors) if reward_factors is not None else 1)
     cfg_path = self.path / "config.json"
     if resume:   # train() logs the resume event
-      self._check_stored_config(cfg_path, cfg, seeds, self.reward_factors)
+      self._check_stored_config(cfg_path, cfg, seeds, self.reward_factors,
+                                self.env_reward_factors)
     else:
       record.update(versions=package_versions(RUN_PACKAGES, missing="not installed"),
                     argv=sys.argv, created=time.strftime("%Y-%m-%dT%H:%M:%S"),
@@ -201,7 +206,8 @@ class RunDir:
 
   @staticmethod
   def _check_stored_config(cfg_path: Path, cfg: Any, seeds: int,
-                           reward_factors: Optional[list[float]] = None) -> None:
+                           reward_factors: Optional[list[float]] = None,
+                           env_reward_factors: Optional[list[float]] = None) -> None:
     """The stored config, with defaults for fields added since it was written, must be cfg."""
     try:
       stored = json.loads(cfg_path.read_text())
@@ -209,7 +215,8 @@ class RunDir:
     except (OSError, ValueError, KeyError, TypeError) as e:
       raise ConfigError(f"--resume: cannot read the config in {cfg_path}: {e}") from None
     if (stored_cfg == cfg and stored.get("seeds") == seeds
-        and stored.get("reward_factors") == reward_factors):
+        and stored.get("reward_factors") == reward_factors
+        and stored.get("env_reward_factors") == env_reward_factors):
       return
     a, b = _flatten(dataclasses.asdict(stored_cfg)), _flatten(dataclasses.asdict(cfg))
     diff = [f"{k}: stored {a.get(k)!r}, given {b.get(k)!r}" for k in sorted(set(a) | set(b))
@@ -219,6 +226,9 @@ class RunDir:
     if stored.get("reward_factors") != reward_factors:
       diff.append(f"reward_factors: stored {stored.get('reward_factors')!r}, "
                   f"given {reward_factors!r}")
+    if stored.get("env_reward_factors") != env_reward_factors:
+      diff.append(f"env_reward_factors: stored {stored.get('env_reward_factors')!r}, "
+                  f"given {env_reward_factors!r}")
     raise ConfigError(f"--resume: the config differs from {cfg_path} ({'; '.join(diff)}); resume "
                       "with the stored config (no other flags)")
 
@@ -332,6 +342,7 @@ class RunDir:
         "expert_return": expert.return_mean, "demos": expert.directory,
         # per-seed lists above: run a * seeds + j is seed j with reward_factors[a]
         "seeds": cfg["seeds"], "reward_factors": self.reward_factors,
+        "env_reward_factors": self.env_reward_factors,
         "init_seconds": init_time,  # compiling init + prefill + running them
         "chunk_compile_seconds": compile_time,
         "train_seconds": float(sum(m["chunk_seconds"] for m in result.metrics)),

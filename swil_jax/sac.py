@@ -346,8 +346,8 @@ def make_policy_fn(nets: SACNetworks, state: SACState,
 
 
 def update(nets: SACNetworks, state: SACState, batch: Transition,
-           key: jax.Array, cfg: SACConfig, *, axis_name: str | None = None
-           ) -> tuple[SACState, Metrics]:
+           key: jax.Array, cfg: SACConfig, *, axis_name: str | None = None,
+           actor_step: bool | None = None) -> tuple[SACState, Metrics]:
   """One gradient step of critic, actor and temperature, then Polyak.
 
   Args:
@@ -364,12 +364,22 @@ def update(nets: SACNetworks, state: SACState, batch: Transition,
       batches (all losses are batch means; equal batch sizes). Needs
       per-device gradients: shard_map(check_vma=False), pmap or
       vmap(axis_name=...).
+    actor_step: whether this update steps the actor and temperature, when the
+      caller knows it statically (an update schedule whose length is a multiple
+      of cfg.policy_delay: `offpolicy` passes True on the first update of each
+      group of policy_delay and False on the rest, so the actor's forward and
+      backward pass are not computed on the updates that discard them). None:
+      decided at run time from state.steps % cfg.policy_delay (both computed,
+      one kept). Both give the same parameters.
 
   Returns:
-    (new state, metrics: q_loss, policy_loss, alpha_loss, alpha (before the
-    step), entropy (estimate, -mean log pi), q_mean (mean Q(s, a) over heads
-    and batch), target_q_mean (mean TD target)).
+    (new state, metrics: q_loss, alpha (before the step), q_mean (mean Q(s, a)
+    over heads and batch), target_q_mean (mean TD target), and, unless
+    actor_step is False, policy_loss, alpha_loss and entropy (estimate,
+    -mean log pi of the actor's batch)).
   """
+  if actor_step is not None and cfg.policy_delay == 1 and not actor_step:
+    raise ValueError("actor_step=False with policy_delay 1: every update steps the actor")
   mean = ((lambda tree: jax.lax.pmean(tree, axis_name)) if axis_name
           else (lambda tree: tree))
   policy_opt, q_opt, alpha_opt = _optimizers(cfg)
@@ -395,6 +405,15 @@ def update(nets: SACNetworks, state: SACState, batch: Transition,
   q_params, q_opt_state, q_loss, q = optim.gradient_step(
       q_loss_fn, state.q_params, state.q_opt_state, q_opt, reduce=mean)
 
+  target_q_params = optax.incremental_update(q_params, state.target_q_params,
+                                             cfg.tau)
+  metrics = {'q_loss': q_loss, 'alpha': alpha, 'q_mean': jnp.mean(q),
+             'target_q_mean': jnp.mean(target)}
+  if actor_step is False:   # a critic-only update of a static policy-delay schedule
+    new_state = state.replace(q_params=q_params, target_q_params=target_q_params,
+                              q_opt_state=q_opt_state, steps=state.steps + 1)
+    return new_state, mean(metrics)
+
   # Actor, on the updated critic.
   def policy_loss_fn(policy_params):
     action, log_prob = _sample(nets, policy_params, obs, key_actor)
@@ -414,7 +433,8 @@ def update(nets: SACNetworks, state: SACState, batch: Transition,
   log_alpha, alpha_opt_state, alpha_loss, _ = optim.gradient_step(
       alpha_loss_fn, state.log_alpha, state.alpha_opt_state, alpha_opt, reduce=mean)
 
-  if cfg.policy_delay > 1:   # actor and temperature step on every policy_delay-th update
+  if cfg.policy_delay > 1 and actor_step is None:
+    # actor and temperature step on every policy_delay-th update (decided at run time)
     step_actor = state.steps % cfg.policy_delay == 0
     keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(step_actor, a, b), new, old)
     policy_params, policy_opt_state = keep((policy_params, policy_opt_state),
@@ -422,16 +442,11 @@ def update(nets: SACNetworks, state: SACState, batch: Transition,
     log_alpha, alpha_opt_state = keep((log_alpha, alpha_opt_state),
                                       (state.log_alpha, state.alpha_opt_state))
 
-  target_q_params = optax.incremental_update(q_params, state.target_q_params,
-                                             cfg.tau)
   new_state = state.replace(
       policy_params=policy_params, q_params=q_params,
       target_q_params=target_q_params, log_alpha=log_alpha,
       policy_opt_state=policy_opt_state, q_opt_state=q_opt_state,
       alpha_opt_state=alpha_opt_state, steps=state.steps + 1)
-  metrics = {
-      'q_loss': q_loss, 'policy_loss': policy_loss, 'alpha_loss': alpha_loss,
-      'alpha': alpha, 'entropy': -jnp.mean(log_prob), 'q_mean': jnp.mean(q),
-      'target_q_mean': jnp.mean(target),
-  }
+  metrics.update(policy_loss=policy_loss, alpha_loss=alpha_loss,
+                 entropy=-jnp.mean(log_prob))
   return new_state, mean(metrics)

@@ -42,8 +42,8 @@ DATA_DIR = Path(os.environ.get("SWIL_DATA", Path(__file__).resolve().parent.pare
 
 
 def validate(cfg: TrainConfig, *, seeds: int = 1, devices: Optional[Sequence[Any]] = None,
-             verbose: bool = False, reward_factors: Optional[Sequence[float]] = None
-             ) -> sharding.Layout:
+             verbose: bool = False, reward_factors: Optional[Sequence[float]] = None,
+             env_reward_factors: Optional[Sequence[float]] = None) -> sharding.Layout:
   """Checks a run without compiling anything; returns its device layout.
 
   `config.validate` (every config field), `check_reward_factors`, then `sharding.plan`
@@ -54,6 +54,7 @@ def validate(cfg: TrainConfig, *, seeds: int = 1, devices: Optional[Sequence[Any
   """
   config_lib.validate(cfg, seeds=seeds)
   factors = check_reward_factors(cfg, reward_factors)
+  check_env_reward_factors(cfg, factors, env_reward_factors)
   runs = seeds * (len(factors) if factors is not None else 1)
   return sharding.plan(cfg, seeds=runs, devices=devices, verbose=verbose)
 
@@ -74,16 +75,39 @@ def check_reward_factors(cfg: TrainConfig, reward_factors: Optional[Sequence[flo
   if cfg.algo not in REWARD_FACTOR_ALGOS:
     raise ConfigError(f"reward_factors multiply the SWIL reward: algo must be one of "
                       f"{', '.join(REWARD_FACTOR_ALGOS)}, got {cfg.algo!r}")
-  if isinstance(reward_factors, (str, bytes)) or not isinstance(reward_factors, Sequence):
-    raise ConfigError(f"reward_factors must be a sequence of numbers, got {reward_factors!r}")
-  if not reward_factors:
-    raise ConfigError("reward_factors must hold at least one factor, got an empty sequence")
-  for f in reward_factors:
+  return _real_sequence("reward_factors", reward_factors)
+
+
+def _real_sequence(name: str, values: Any) -> tuple[float, ...]:
+  """`values` as a tuple of floats; ConfigError naming `name` unless it is a non-empty
+  sequence of finite real numbers."""
+  if isinstance(values, (str, bytes)) or not isinstance(values, Sequence):
+    raise ConfigError(f"{name} must be a sequence of numbers, got {values!r}")
+  if not values:
+    raise ConfigError(f"{name} must hold at least one factor, got an empty sequence")
+  for f in values:
     if (isinstance(f, bool) or not isinstance(f, numbers.Real)
         or not math.isfinite(float(f))):
-      raise ConfigError(f"reward_factors must be finite real numbers, got {f!r} in "
-                        f"{list(reward_factors)!r}")
-  return tuple(float(f) for f in reward_factors)
+      raise ConfigError(f"{name} must be finite real numbers, got {f!r} in {list(values)!r}")
+  return tuple(float(f) for f in values)
+
+
+def check_env_reward_factors(cfg: TrainConfig, factors: Optional[tuple[float, ...]],
+                             env_reward_factors: Optional[Sequence[float]]
+                             ) -> Optional[tuple[float, ...]]:
+  """train()'s `env_reward_factors` as a tuple of floats (None stays None).
+
+  One per reward factor (so reward_factors must be given), finite reals.
+  """
+  if env_reward_factors is None:
+    return None
+  if factors is None:
+    raise ConfigError("env_reward_factors needs reward_factors (one env factor per arm)")
+  env = _real_sequence("env_reward_factors", env_reward_factors)
+  if len(env) != len(factors):
+    raise ConfigError(f"env_reward_factors has {len(env)} factors, reward_factors "
+                      f"{len(factors)}: give one per arm")
+  return env
 
 
 # ----------------------------------------------------------------------------- demos
@@ -177,6 +201,7 @@ assert tuple(ON_POLICY) == config_lib.OWN_LEARNER
 
 
 def train(cfg: TrainConfig, *, seeds: int = 1, reward_factors: Optional[Sequence[float]] = None,
+          env_reward_factors: Optional[Sequence[float]] = None,
           out_dir: Optional[str] = None,
           resume: bool = False, progress: bool = False, stop_after_chunks: Optional[int] = None,
           wandb: bool = False, devices: Optional[Sequence[Any]] = None) -> TrainResult:
@@ -193,6 +218,11 @@ def train(cfg: TrainConfig, *, seeds: int = 1, reward_factors: Optional[Sequence
       `config.with_reward_factor(cfg, F[a])`. Every per-seed array (metrics' `*_per_seed`,
       eval returns, policy params, the state) has that many rows in that order.
       Recorded in config.json (`reward_factors`; `seeds` stays S) and summary.json.
+    env_reward_factors: with reward_factors, one weight per arm of the env's own reward
+      added to that arm's reward (default 0 for every arm). Arm (0, 1) is SAC on the env
+      reward with the same seeds and SAC settings (its projection net still trains, and
+      is not used): the reference of what the budget allows, in the same program.
+      Recorded as `env_reward_factors` in config.json and summary.json.
     out_dir: run directory (config.json, metrics.jsonl, tb/, checkpoints/, policy/,
       summary.json). Refuses an existing non-empty directory unless `resume`.
     resume: continue from the newest readable checkpoint in out_dir.
@@ -216,21 +246,24 @@ def train(cfg: TrainConfig, *, seeds: int = 1, reward_factors: Optional[Sequence
   # The run directory's lock (if any) is held until this returns or raises.
   with preempt.StopOnSignal(enabled=jax.process_count() == 1) as stop, \
        runlock.RunLock() as lock:
-    return _train_impl(cfg, seeds=seeds, reward_factors=reward_factors, out_dir=out_dir,
+    return _train_impl(cfg, seeds=seeds, reward_factors=reward_factors,
+                       env_reward_factors=env_reward_factors, out_dir=out_dir,
                        resume=resume, progress=progress,
                        stop_after_chunks=stop_after_chunks, wandb=wandb, devices=devices,
                        stop=stop, lock=lock)
 
 
 def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequence[float]],
+                env_reward_factors: Optional[Sequence[float]],
                 out_dir: Optional[str], resume: bool,
                 progress: bool, stop_after_chunks: Optional[int], wandb: bool,
                 devices: Optional[Sequence[Any]], stop: preempt.StopOnSignal,
                 lock: runlock.RunLock) -> TrainResult:
   from swil_jax import runlog   # orbax: imported when a run starts, not for --help
   layout = validate(cfg, seeds=seeds, devices=devices, verbose=True,   # device layout
-                    reward_factors=reward_factors)
+                    reward_factors=reward_factors, env_reward_factors=env_reward_factors)
   factors = check_reward_factors(cfg, reward_factors)
+  env_factors = check_env_reward_factors(cfg, factors, env_reward_factors)
   runs = seeds * (len(factors) if factors is not None else 1)
   if out_dir:
     if jax.process_count() > 1:   # multi-host (swil_jax/sharding.py, docs/multihost.md)
@@ -244,7 +277,7 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequen
   expert = load_expert(cfg, obs_size, action_size, demos=demo_file)
   imit = registry.make(cfg.algo, cfg, obs_size, action_size)
   run = (runlog.RunDir(out_dir, cfg=cfg, seeds=seeds, resume=resume, wandb=wandb, checked=True,
-                       reward_factors=factors)
+                       reward_factors=factors, env_reward_factors=env_factors)
          if out_dir else None)
   if cfg.algo in ON_POLICY:  # own learners (PPO, BC): same Pipeline shape, one device
     layout = sharding.Layout("single")
@@ -257,7 +290,8 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequen
   init_arg: Any = train_keys
   if factors is not None:   # run a * seeds + j: seed j's keys, factor a
     train_keys, eval_keys = (jnp.concatenate([k] * len(factors)) for k in (train_keys, eval_keys))
-    init_arg = RunInit(train_keys, jnp.repeat(jnp.asarray(factors), seeds))
+    init_arg = RunInit(train_keys, jnp.repeat(jnp.asarray(factors), seeds),
+                       jnp.repeat(jnp.asarray(env_factors or (0.0,) * len(factors)), seeds))
 
   t0 = time.time()
   state, start_chunk, lines = None, 0, []

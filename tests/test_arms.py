@@ -151,3 +151,77 @@ def test_arms_program_equals_separate_runs_and_resumes(goal_demos, x64, tmp_path
   assert _strip_time(resumed.metrics) == _strip_time(arms.metrics)
   np.testing.assert_array_equal(resumed.eval_returns, arms.eval_returns)
   np.testing.assert_array_equal(jnp.asarray(resumed.state.imitation.factor), [1, 1, -1, -1])
+
+
+@pytest.mark.parametrize("relabel,replace", [(False, False), (True, False), (False, True),
+                                             (True, True)])
+def test_env_factor_adds_the_env_reward(relabel, replace):
+  """set_reward_factor(state, f, g): f x the SWIL reward + g x the env reward (t.reward);
+  g = 0 is the plain factor bit for bit, and (0, 1) is exactly the env reward: the
+  reference arm "SAC on the env reward" of a learning check."""
+  cfg = TrainConfig(disc=DiscConfig(num_slices=4, batch_size=32),
+                    reward=RewardConfig(num_atoms=32, relabel=relabel, replace_atoms=replace,
+                                        scale=1.7, offset=0.3))
+  imit, state = _states(cfg)
+  assert float(state.env_factor) == 0.0
+  batch = _transitions(jax.random.key(7), 12, term_every=4)
+  fresh = _transitions(jax.random.key(8), 8, term_every=3)
+  reward = jax.jit(lambda s: imit.reward(s, batch, CTX))
+  observe = jax.jit(lambda s: imit.observe(s, fresh, CTX)[1])
+  for f in (1.0, -1.0, 0.37):
+    np.testing.assert_array_equal(reward(imit.set_reward_factor(state, f, 0.0)),
+                                  reward(imit.set_reward_factor(state, f)))
+  env_only = imit.set_reward_factor(state, 0.0, 1.0)
+  np.testing.assert_array_equal(reward(env_only), batch.reward)
+  if not relabel:   # observe's reward is what gets stored: the env's own
+    np.testing.assert_array_equal(observe(env_only), fresh.reward)
+  else:             # relabel: the buffer stores the env reward, batches are relabelled
+    np.testing.assert_array_equal(observe(env_only), fresh.reward)
+  both = imit.set_reward_factor(state, 1.0, 0.5)
+  np.testing.assert_allclose(reward(both), np.asarray(reward(state)) + 0.5 * np.asarray(
+      batch.reward), rtol=1e-6, atol=1e-6)
+  assert np.any(np.asarray(batch.reward) != 0)
+
+
+@pytest.mark.parametrize("factors,env,message", [
+    (None, (1.0,), "needs reward_factors"),
+    ((1.0, 0.0), (1.0,), "has 1 factors, reward_factors 2"),
+    ((1.0,), (float("nan"),), "env_reward_factors must be finite"),
+    ((1.0,), (), "env_reward_factors must hold at least one"),
+])
+def test_bad_env_reward_factors_are_refused(pendulum_demos, factors, env, message):
+  with pytest.raises(ConfigError, match=message):
+    train.train(tiny(pendulum_demos), reward_factors=factors, env_reward_factors=env)
+
+
+def test_env_reward_arm_is_recorded_and_resumes(goal_demos, tmp_path):
+  """The reference arm (SWIL reward x 0 + env reward x 1) beside a SWIL arm: its stored
+  rewards are the env's (the reward statistics of the arm are those of the env reward
+  logged while training), the factors are recorded, and --resume keeps them."""
+  cfg = tiny(goal_demos, env=GOAL_ENV, total_steps=456, log_every=100, eval_every=100,
+             checkpoint_every=100)
+  cfg = dataclasses.replace(cfg, reward=dataclasses.replace(cfg.reward, relabel=False))
+  kw = dict(seeds=1, reward_factors=(1.0, 0.0), env_reward_factors=(0.0, 1.0))
+  full = train.train(cfg, out_dir=str(tmp_path / "full"), **kw)
+  np.testing.assert_array_equal(jnp.asarray(full.state.imitation.env_factor), [0.0, 1.0])
+  # run 1 stores the env reward: its replay rewards are its training env rewards
+  data = full.state.replay.data
+  size = int(np.asarray(full.state.replay.size)[1])
+  from swil_jax import probe
+  next_x = np.asarray(data.next_observation[1, :size, 0])
+  np.testing.assert_allclose(np.asarray(data.reward[1, :size]),
+                             np.exp(-np.square((next_x - probe.TARGET) / probe.WIDTH)),
+                             rtol=1e-5, atol=1e-6)   # point_goal's env reward of x'
+  assert np.std(np.asarray(data.reward[1, :size])) > 0
+  last = full.metrics[-1]
+  assert last["reward_mean_per_seed"][1] != last["reward_mean_per_seed"][0]
+  stored = json.loads((tmp_path / "full" / "config.json").read_text())
+  assert stored["env_reward_factors"] == [0.0, 1.0]
+  summary = json.loads((tmp_path / "full" / "summary.json").read_text())
+  assert summary["env_reward_factors"] == [0.0, 1.0]
+  part = str(tmp_path / "part")
+  train.train(cfg, out_dir=part, stop_after_chunks=1, **kw)
+  with pytest.raises(ConfigError, match="env_reward_factors: stored"):
+    train.train(cfg, out_dir=part, resume=True, seeds=1, reward_factors=(1.0, 0.0))
+  resumed = train.train(cfg, out_dir=part, resume=True, **kw)
+  assert _strip_time(resumed.metrics) == _strip_time(full.metrics)

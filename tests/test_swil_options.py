@@ -201,6 +201,36 @@ def test_policy_delay_steps_actor_every_kth_update():
   assert not same(one[2].policy_params, one[1].policy_params)
 
 
+def test_static_actor_schedule_equals_the_run_time_one():
+  """actor_step True/False (the learner's static schedule when G % policy_delay == 0)
+  takes the same steps as actor_step None (decided from state.steps): the critic-only
+  update leaves the actor, alpha and their optimizer states exactly as they were, and
+  the parameters agree to float32 rounding (the programs fuse differently)."""
+  cfg = SACConfig(policy_delay=2)
+  nets = sac.make_networks(O, A, cfg)
+  state = sac.init(nets, jax.random.key(0), cfg)
+  runtime = _sac_steps(cfg, 4)
+  static = [state]
+  for i in range(4):
+    static.append(sac.update(nets, static[-1], _batch(jax.random.key(10 + i)),
+                             jax.random.key(100 + i), cfg, actor_step=i % 2 == 0)[0])
+  for i in (1, 3):   # critic-only: the actor's side untouched, bit for bit
+    for part in ("policy_params", "policy_opt_state", "log_alpha", "alpha_opt_state"):
+      for x, y in zip(jax.tree.leaves(getattr(static[i + 1], part)),
+                      jax.tree.leaves(getattr(static[i], part))):
+        assert jnp.array_equal(x, y), (i, part)
+  for a, b in zip(jax.tree.leaves(static[-1]), jax.tree.leaves(runtime[-1])):
+    np.testing.assert_allclose(np.asarray(a, np.float64), np.asarray(b, np.float64),
+                               rtol=1e-5, atol=1e-6)
+  assert int(static[-1].steps) == 4
+  _, m = sac.update(nets, state, _batch(jax.random.key(3)), jax.random.key(4), cfg,
+                    actor_step=False)
+  assert "policy_loss" not in m and "q_loss" in m
+  with pytest.raises(ValueError, match="policy_delay 1"):
+    sac.update(nets, state, _batch(jax.random.key(3)), jax.random.key(4),
+               SACConfig(policy_delay=1), actor_step=False)
+
+
 # ----------------------------------------------------------------------------- SWIL: stored reward, absorbing
 
 O, A = 3, 2

@@ -16,7 +16,7 @@ updates so that the reward has atoms. `OffPolicySizes` holds these loop sizes
 """
 import dataclasses
 import math
-from typing import Any, Optional
+from typing import Any, Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -91,6 +91,23 @@ def make_schedule(cfg: TrainConfig, uses_updates: bool = True) -> Schedule:
       checkpoint_every_chunks=checkpoint_chunks(cfg.checkpoint_every, chunk_steps))
 
 
+class Stages(NamedTuple):
+  """One seed's stage functions of `make_train` (un-jitted; callers vmap and jit), the
+  pieces a chunk is made of, exposed so that each can be timed on its own.
+
+  collect(state, key, random_actions) -> (state, fresh Transition [E]);
+  sac_updates(state, key) -> (state, metrics): the G SAC updates of one iteration;
+  disc_updates(state, expert, key) -> (state, metrics): the D updates of one period;
+  iteration(state, None) -> (state, metrics): collect + sac_updates;
+  period(state, expert) -> (state, metrics): P iterations + disc_updates.
+  """
+  collect: Callable
+  sac_updates: Callable
+  disc_updates: Callable
+  iteration: Callable
+  period: Callable
+
+
 def _mean_metrics(m: dict) -> dict:
   return {k: jnp.mean(v) for k, v in m.items()}
 
@@ -137,20 +154,39 @@ def make_train(cfg: TrainConfig, env: Any, eval_env: Any, imit: ImitationReward,
     return state.replace(env_state=env_state, replay=buffer, sac=sac_state, imitation=imit_state,
                          env_steps=state.env_steps + e), everyone
 
+  g, delay = sizes.sac_updates_per_iter, cfg.sac.policy_delay
+  # The actor steps on every delay-th SAC update. When G is a multiple of delay, each
+  # iteration's updates start on an actor step (sac.steps advances by G), so the
+  # schedule is static: groups of [actor + critic update, delay - 1 critic-only updates],
+  # and the actor's passes are not computed on the updates that would discard them.
+  static_delay = delay > 1 and g % delay == 0
+
   def sac_updates(state: TrainState, key: jax.Array) -> tuple[TrainState, dict]:
-    def sac_step(sac_state, k):
+    def sac_step(sac_state, k, actor_step=None):
       k_batch, k_update = jax.random.split(k)
       batch = replay_lib.sample(state.replay, shard.key(k_batch), batch_local)
       if imit.relabel:
         batch = batch._replace(reward=imit.reward(state.imitation, batch, ctx_for(sac_state)))
       sac_state, m = sac_lib.update(nets, sac_state, batch, shard.key(k_update), cfg.sac,
-                                    axis_name=shard.reduce_axis)
+                                    axis_name=shard.reduce_axis, actor_step=actor_step)
       r = shard.gather(batch.reward)
       m = dict(m, reward_mean=jnp.mean(r), reward_std=jnp.std(r),
                reward_min=jnp.min(r), reward_max=jnp.max(r))
       return sac_state, m
-    sac_state, ms = jax.lax.scan(sac_step, state.sac,
-                                 jax.random.split(key, sizes.sac_updates_per_iter))
+
+    def group(sac_state, ks):   # ks [delay]: one actor update, then critic-only ones
+      ms = []
+      for i in range(delay):
+        sac_state, m = sac_step(sac_state, ks[i], actor_step=i == 0)
+        ms.append(m)
+      # the mean over the group's updates of each metric they report (the actor's: one)
+      return sac_state, {k: jnp.mean(jnp.stack([m[k] for m in ms if k in m])) for k in ms[0]}
+
+    keys = jax.random.split(key, g)
+    if static_delay:
+      sac_state, ms = jax.lax.scan(group, state.sac, keys.reshape((g // delay, delay)))
+    else:
+      sac_state, ms = jax.lax.scan(sac_step, state.sac, keys)
     return state.replace(sac=sac_state), _mean_metrics(ms)
 
   def disc_updates(state: TrainState, expert: Transition, key: jax.Array) -> tuple[TrainState, dict]:
@@ -182,18 +218,18 @@ def make_train(cfg: TrainConfig, env: Any, eval_env: Any, imit: ImitationReward,
     return state, m
 
   def init(key: jax.Array | RunInit, expert: Transition) -> TrainState:
-    factor = None
-    if isinstance(key, RunInit):   # a per-run reward factor (train(reward_factors=...))
+    factor = env_factor = None
+    if isinstance(key, RunInit):   # per-run reward factors (train(reward_factors=...))
       if imit.set_reward_factor is None:
         raise ValueError(f"the {imit.name!r} reward has no per-run reward factor")
-      key, factor = key.key, key.reward_factor
+      key, factor, env_factor = key.key, key.reward_factor, key.env_reward_factor
     k_env, k_sac, k_imit, k_prefill, key = jax.random.split(key, 5)
     env_state = rollout.reset(env, shard.key(k_env), e_local)
     example = jax.tree.map(lambda x: x[0],
                            rollout.step(env, env_state, jnp.zeros((e_local, action_size)))[1])
     imitation = imit.init(k_imit, expert)
     if factor is not None:   # before the prefill: its stored rewards already carry it
-      imitation = imit.set_reward_factor(imitation, factor)
+      imitation = imit.set_reward_factor(imitation, factor, env_factor)
     state = TrainState(env_state=env_state,
                        replay=replay_lib.init(capacity, example),
                        sac=sac_lib.init(nets, k_sac, cfg.sac),
@@ -222,4 +258,6 @@ def make_train(cfg: TrainConfig, env: Any, eval_env: Any, imit: ImitationReward,
     return returns[0] if isinstance(returns, tuple) else returns
 
   return Pipeline(init=init, chunk=chunk, evaluate=evaluate,
-                  schedule=make_schedule(cfg, imit.uses_updates))
+                  schedule=make_schedule(cfg, imit.uses_updates),
+                  stages=Stages(collect=collect, sac_updates=sac_updates,
+                                disc_updates=disc_updates, iteration=iteration, period=period))

@@ -46,8 +46,9 @@ class ImitationReward:
   update_batch_size: int = 256
   # False for the ground-truth reward: no discriminator updates are scheduled.
   uses_updates: bool = True
-  # (state, factor scalar) -> state whose rewards (observe's and reward's) are multiplied
-  # by factor: a per-run traced factor (train(reward_factors=...)); None: not supported.
+  # (state, factor scalar, env_factor scalar) -> state whose rewards (observe's and
+  # reward's) are multiplied by factor, plus env_factor times the env reward: per-run
+  # traced factors (train(reward_factors=..., env_reward_factors=...)); None: not supported.
   set_reward_factor: Optional[Callable[[Any, jax.Array], Any]] = None
 
 

@@ -48,6 +48,10 @@ class SWILState:
   # `ImitationReward.set_reward_factor`, train(reward_factors=...)): equal to
   # config.with_reward_factor(cfg, factor), as a traced value.
   factor: jax.Array
+  # Weight of the env's own reward added to it (0 unless set per run: train(
+  # env_reward_factors=...)); factor 0 with env_factor 1 is SAC on the env reward, a
+  # reference arm of a learning check in the same program.
+  env_factor: jax.Array
 
 
 def features(t: Transition, space: str, absorbing: bool = False) -> jax.Array:
@@ -77,7 +81,7 @@ def make_swil(cfg: Any, obs_size: int, action_size: int) -> interface.ImitationR
         snapshots=jax.tree.map(lambda v: jnp.zeros((q,) + v.shape, v.dtype), disc.variables),
         cache=sw.init_cache(q, nets.module.num_outputs, n),
         loc=jnp.zeros((q, nets.module.num_outputs)), scale=jnp.ones((q, nets.module.num_outputs)),
-        factor=jnp.ones(()))
+        factor=jnp.ones(()), env_factor=jnp.zeros(()))
 
   def update(state: SWILState, policy: Transition, expert: Transition, key: jax.Array,
              ctx: PolicyContext) -> tuple[SWILState, dict]:
@@ -119,7 +123,9 @@ def make_swil(cfg: Any, obs_size: int, action_size: int) -> interface.ImitationR
 
   def finish(state: SWILState, r: jax.Array, t: Transition) -> jax.Array:
     """Adds the offset and, with absorbing states, the terminal steps' absorbing tail,
-    then multiplies by the run's factor.
+    then multiplies by the run's factor; adds env_factor times the env reward t.reward
+    where env_factor is not 0 (t.reward is the env's: observe sees fresh transitions,
+    and with relabel the buffer stores the env reward).
 
     Every term is linear in (scale, offset): r = scale * raw, offset, and the tail's
     r_abs = scale * raw_abs. So factor * (scale raw + offset + c term scale raw_abs) is
@@ -130,7 +136,9 @@ def make_swil(cfg: Any, obs_size: int, action_size: int) -> interface.ImitationR
     if absorbing:
       r_abs = atom_reward(state, x_abs[None])[0]
       r = spaces.absorbing_tail(r, r_abs, t.termination, cfg.sac.discount)
-    return r * state.factor.astype(r.dtype)
+    r = r * state.factor.astype(r.dtype)
+    env_factor = state.env_factor.astype(r.dtype)
+    return jnp.where(env_factor != 0, r + env_factor * t.reward.astype(r.dtype), r)
 
   def reward(state: SWILState, batch_t: Transition, ctx: PolicyContext) -> jax.Array:
     del ctx
@@ -152,8 +160,10 @@ def make_swil(cfg: Any, obs_size: int, action_size: int) -> interface.ImitationR
       stored = finish(state, rep.reward, fresh)
     return state.replace(cache=cache), stored
 
-  def set_reward_factor(state: SWILState, factor: jax.Array) -> SWILState:
-    return state.replace(factor=jnp.asarray(factor, state.factor.dtype))
+  def set_reward_factor(state: SWILState, factor: jax.Array,
+                        env_factor: jax.Array = 0.0) -> SWILState:
+    return state.replace(factor=jnp.asarray(factor, state.factor.dtype),
+                         env_factor=jnp.asarray(env_factor, state.env_factor.dtype))
 
   return interface.ImitationReward(name="swil", init=init, update=update, observe=observe,
                                    reward=reward, relabel=rcfg.relabel,
