@@ -547,6 +547,8 @@ def validate(cfg: TrainConfig, *, seeds: int = 1) -> None:
        "hidden layer sizes must be positive")
   if cfg.algo in OWN_LEARNER:
     return  # no replay buffer / prefill; their learners validate their own settings
+  need(cfg.buffer_size <= 2**31 - 1,
+       f"buffer_size ({cfg.buffer_size}) must be at most 2**31 - 1: replay slots are int32")
   need(cfg.buffer_size >= cfg.num_envs,
        f"buffer_size ({cfg.buffer_size}) must hold one step of all envs (num_envs={cfg.num_envs})")
   prefill = math.ceil(cfg.learning_starts / cfg.num_envs) * cfg.num_envs

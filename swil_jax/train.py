@@ -110,6 +110,64 @@ def check_env_reward_factors(cfg: TrainConfig, factors: Optional[tuple[float, ..
   return env
 
 
+def device_memory_bytes(device: Any) -> tuple[Optional[int], str]:
+  """(bytes a run may use on `device`, what that figure is): the accelerator's
+  `memory_stats()["bytes_limit"]`, or for a CPU (no such stats) the host's available
+  memory (MemAvailable of /proc/meminfo, else its physical memory); (None, "") when
+  neither is known."""
+  stats = None
+  try:
+    stats = device.memory_stats()
+  except Exception:   # backends without memory stats raise or return None
+    stats = None
+  if stats and stats.get("bytes_limit"):
+    return int(stats["bytes_limit"]), f"{device.device_kind} memory"
+  try:
+    with open("/proc/meminfo") as f:
+      for line in f:
+        if line.startswith("MemAvailable:"):
+          return int(line.split()[1]) * 1024, "the host's available memory"
+  except OSError:
+    pass
+  try:
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"), "the host's memory"
+  except (ValueError, OSError, AttributeError):
+    return None, ""
+
+
+def _size(n: float) -> str:
+  """A byte count for messages: GB, MB or kB (powers of 10)."""
+  for unit, scale in (("GB", 1e9), ("MB", 1e6)):
+    if n >= scale:
+      return f"{n / scale:.2f} {unit}"
+  return f"{n / 1e3:.1f} kB"
+
+
+def check_memory(cfg: TrainConfig, abstract_state: Any, *, runs: int, num_devices: int,
+                 device: Any) -> int:
+  """Refuses (ConfigError, before anything is compiled) a run whose train state cannot
+  fit on one device; returns the state's bytes per device.
+
+  abstract_state: `jax.eval_shape` of the vmapped init (all `runs` runs: replay buffer,
+  params, optimizer states, env states), split evenly over `num_devices` devices.
+  """
+  from swil_jax.checkpoint import state_bytes
+  need = state_bytes(abstract_state) // max(1, num_devices)
+  have, what = device_memory_bytes(device)
+  if have is None or need <= have:
+    return need
+  replay = getattr(abstract_state, "replay", None)
+  detail = ""
+  if replay is not None:
+    per_run = state_bytes(replay.data) // max(1, runs)
+    detail = (f", of which the replay buffers {_size(per_run * runs)} (buffer_size "
+              f"{cfg.buffer_size} x {per_run // cfg.buffer_size} bytes per transition x "
+              f"{runs} runs)")
+  raise ConfigError(
+      f"the train state needs {_size(need)} per device{detail}, more than the "
+      f"{_size(have)} of {what}; lower --buffer_size (or --seeds / the arms)")
+
+
 # ----------------------------------------------------------------------------- demos
 
 class ExpertData(NamedTuple):
@@ -276,9 +334,6 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequen
   obs_size, action_size = rollout.obs_size(env), rollout.action_size(env)
   expert = load_expert(cfg, obs_size, action_size, demos=demo_file)
   imit = registry.make(cfg.algo, cfg, obs_size, action_size)
-  run = (runlog.RunDir(out_dir, cfg=cfg, seeds=seeds, resume=resume, wandb=wandb, checked=True,
-                       reward_factors=factors, env_reward_factors=env_factors)
-         if out_dir else None)
   if cfg.algo in ON_POLICY:  # own learners (PPO, BC): same Pipeline shape, one device
     layout = sharding.Layout("single")
     pipe = layout.pipeline(cfg, env, env, imit, build=ON_POLICY[cfg.algo])
@@ -293,11 +348,19 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequen
     init_arg = RunInit(train_keys, jnp.repeat(jnp.asarray(factors), seeds),
                        jnp.repeat(jnp.asarray(env_factors or (0.0,) * len(factors)), seeds))
 
+  # An abstract state (eval_shape: traced, not compiled): the memory check and the
+  # restore template.
+  abstract = jax.eval_shape(pipe.init, init_arg, experts)
+  check_memory(cfg, abstract, runs=runs, num_devices=layout.num_devices,
+               device=jax.devices()[0])
+  run = (runlog.RunDir(out_dir, cfg=cfg, seeds=seeds, resume=resume, wandb=wandb, checked=True,
+                       reward_factors=factors, env_reward_factors=env_factors)
+         if out_dir else None)
   t0 = time.time()
   state, start_chunk, lines = None, 0, []
   if run is not None and resume:
-    # An abstract template (eval_shape): restoring runs no init program.
-    restored = run.checkpointer.restore_latest(jax.eval_shape(pipe.init, init_arg, experts))
+    # restoring runs no init program
+    restored = run.checkpointer.restore_latest(abstract)
     if restored is None:   # killed before the first checkpoint: start over
       lines = run.truncate_metrics(0)
     else:

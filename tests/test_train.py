@@ -3,6 +3,7 @@ import dataclasses
 import json
 import subprocess
 import sys
+from typing import NamedTuple
 
 import jax
 import numpy as np
@@ -184,3 +185,70 @@ def test_checkpoint_every_zero_writes_no_checkpoint_and_the_same_run(tmp_path):
   assert _strip_time(off.metrics) == _strip_time(on.metrics)
   with pytest.raises(train.ConfigError, match="checkpoint_every must be a non-negative"):
     train.train(dataclasses.replace(cfg, checkpoint_every=-1))
+
+
+class _AbstractState(NamedTuple):
+  replay: object
+
+
+class _FakeDevice:
+  device_kind = "fake accelerator"
+
+  def __init__(self, limit):
+    self.limit = limit
+
+  def memory_stats(self):
+    return {"bytes_limit": self.limit}
+
+
+def test_memory_check_names_bytes_device_and_flag(goal_demos):
+  """check_memory sums the abstract state's bytes per device and refuses one that does
+  not fit, naming the bytes, the device's memory and the flag."""
+  cfg = tiny(goal_demos, env=GOAL_ENV, buffer_size=1000)
+  # a replay of 1000 transitions of point_goal (obs 1, action 1): 2 obs + action + reward,
+  # termination, truncation = 6 float32 = 24 bytes each
+  state = jax.ShapeDtypeStruct((3, 1000, 1), np.float32)
+  from swil_jax import replay as replay_lib
+  from swil_jax.types import Transition
+  data = Transition(*(jax.ShapeDtypeStruct((3, 1000) + s, np.float32)
+                      for s in ((1,), (1,), (), (1,), (), ())))
+  abstract = _AbstractState(replay=replay_lib.ReplayState(
+      data=data, position=jax.ShapeDtypeStruct((3,), np.int32),
+      size=jax.ShapeDtypeStruct((3,), np.int32)))
+  del state
+  assert train.check_memory(cfg, abstract, runs=3, num_devices=1,
+                            device=_FakeDevice(10**6)) == 3 * 1000 * 24 + 24
+  assert train.check_memory(cfg, abstract, runs=3, num_devices=3,
+                            device=_FakeDevice(10**6)) == 1000 * 24 + 8
+  with pytest.raises(train.ConfigError) as e:
+    train.check_memory(cfg, abstract, runs=3, num_devices=1, device=_FakeDevice(50_000))
+  assert str(e.value) == (
+      "the train state needs 72.0 kB per device, of which the replay buffers 72.0 kB "
+      "(buffer_size 1000 x 24 bytes per transition x 3 runs), more than the 50.0 kB of fake "
+      "accelerator memory; lower --buffer_size (or --seeds / the arms)")
+  have, what = train.device_memory_bytes(jax.devices("cpu")[0])   # the host's, on a CPU
+  assert have > 10**8 and "host" in what
+
+
+def test_oversized_buffer_is_refused_before_compiling(goal_demos, tmp_path):
+  """A replay that cannot fit in this machine's memory: ConfigError naming the bytes, the
+  memory and --buffer_size, before anything is compiled or written to --out."""
+  cfg = tiny(goal_demos, env=GOAL_ENV, buffer_size=2 * 10**9)
+  out = tmp_path / "run"
+  with jax.log_compiles(True):
+    import logging
+    records = []
+    handler = logging.Handler()
+    handler.emit = records.append
+    logging.getLogger("jax").addHandler(handler)
+    try:
+      with pytest.raises(train.ConfigError, match=r"replay buffers 48\.00 GB \(buffer_size "
+                         r"2000000000 x 24 bytes per transition x 1 runs\).*lower --buffer_size"):
+        train.train(cfg, out_dir=str(out))
+    finally:
+      logging.getLogger("jax").removeHandler(handler)
+  assert not [r for r in records if "Finished XLA compilation" in r.getMessage()
+              and "init" in r.getMessage()]
+  assert not (out / "config.json").exists()
+  with pytest.raises(train.ConfigError, match="at most 2\\*\\*31 - 1: replay slots are int32"):
+    train.validate(tiny(goal_demos, env=GOAL_ENV, buffer_size=2**31))
