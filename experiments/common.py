@@ -167,3 +167,72 @@ def plot_cells(results: Path, names: list[str], out_png: Path, title: str) -> Op
   if not dirs:
     return None
   return plot.plot_runs([str(d) for d in dirs], str(out_png), title=title)
+
+
+# ----------------------------------------------------------------------------- behaviour
+
+def demo_behaviour(demo_dir: str, env_name: str) -> dict:
+  """Episode length and forward velocity of the demonstrations in `demo_dir` (all of the
+  file's episodes): the mean over episodes of each episode's length and of its mean
+  obs[FORWARD_VELOCITY_OBS_INDEX[env]] (the figure `run_behaviour` reads off a policy)."""
+  from swil_jax import demos as demos_lib
+  from swil_jax import rollout
+  d = demos_lib.load_demos(demo_dir, env_name=env_name)
+  idx = rollout.FORWARD_VELOCITY_OBS_INDEX[env_name]
+  ids = np.asarray(d.episode_ids)
+  lengths, velocity = [], []
+  for e in np.unique(ids):
+    obs = np.asarray(d.observations)[ids == e]
+    lengths.append(len(obs))
+    velocity.append(float(obs[:, idx].mean()))
+  return {"episodes": len(lengths), "length_mean": float(np.mean(lengths)),
+          "forward_velocity_mean": float(np.mean(velocity))}
+
+
+def run_behaviour(run_dir: Path, *, episodes: int = 10, seed: int = 12345) -> dict:
+  """The final deterministic policies of every run in `run_dir` (policy/ + policy.json),
+  `episodes` episodes each of the base env (no auto-reset, each until its first done or
+  the time limit): per run the mean return, episode length and forward velocity
+  (rollout.evaluate_behaviour), as lists with one entry per run."""
+  from swil_jax import policy, rollout
+  from swil_jax import sac as sac_lib
+  states, nets, info = policy.load_policies(run_dir)
+  env = rollout.make_env(info.env)
+  idx = rollout.FORWARD_VELOCITY_OBS_INDEX[info.env.name]
+
+  def one(st, key):
+    act = lambda obs: sac_lib.act(nets, st, obs, None, deterministic=True)
+    return rollout.evaluate_behaviour(env, act, key, num_episodes=episodes,
+                                      episode_length=info.env.episode_length,
+                                      velocity_index=idx)
+  keys = jax.random.split(jax.random.key(seed), info.seeds)
+  returns, lengths, velocity = jax.device_get(jax.jit(jax.vmap(one))(states, keys))
+  return {"episodes": episodes, "seed": seed,
+          "return_mean_per_run": returns.mean(axis=1).tolist(),
+          "length_mean_per_run": lengths.mean(axis=1).tolist(),
+          "forward_velocity_mean_per_run": velocity.mean(axis=1).tolist()}
+
+
+# ----------------------------------------------------------------------------- statistics
+
+def iqm(x: Any) -> float:
+  """Interquartile mean: the mean of the middle 50% of the values (floor(n/4) dropped at
+  each end, as scipy.stats.trim_mean(x, 0.25)); the plain mean for fewer than 4."""
+  x = np.sort(np.asarray(x, np.float64).ravel())
+  k = int(0.25 * len(x))
+  return float(x[k:len(x) - k].mean())
+
+
+def bootstrap_ci(x: Any, stat: Callable[[np.ndarray], float] = iqm, *, samples: int = 10_000,
+                 level: float = 0.95, seed: int = 0) -> tuple[float, float]:
+  """Percentile bootstrap confidence interval of `stat` over the values x (the seeds):
+  `samples` resamples of len(x) values drawn with replacement, the (1-level)/2 and
+  (1+level)/2 quantiles of the statistic over them."""
+  x = np.asarray(x, np.float64).ravel()
+  if len(x) == 0:
+    raise ValueError("bootstrap_ci needs at least one value")
+  rng = np.random.default_rng(seed)
+  draws = rng.integers(0, len(x), size=(samples, len(x)))
+  values = np.array([stat(x[d]) for d in draws])
+  lo, hi = np.quantile(values, [(1 - level) / 2, (1 + level) / 2])
+  return float(lo), float(hi)

@@ -65,7 +65,7 @@ class PolicyInfo(NamedTuple):
   action_size: int
 
 
-class _PolicyState(NamedTuple):
+class PolicyState(NamedTuple):
   """The two SACState fields `sac.act(deterministic=True)` reads."""
   policy_params: Any
   normalizer: sac_lib.Normalizer
@@ -196,6 +196,20 @@ def restore_policy_params(run_dir: PathLike) -> tuple[dict, PolicyInfo]:
   return params, info
 
 
+def load_policies(run_dir: PathLike) -> tuple[PolicyState, sac_lib.SACNetworks, PolicyInfo]:
+  """Every run's final policy of a run directory, for vmapped use.
+
+  Returns:
+    (PolicyState with a leading run axis S on every leaf, the SAC networks, the
+    PolicyInfo). `sac.act(nets, jax.tree.map(lambda x: x[i], state), obs, None,
+    deterministic=True)` is run i's policy, as `load_policy(run_dir, seed_index=i)`.
+  """
+  params, info = restore_policy_params(run_dir)
+  state = PolicyState(policy_params=jax.tree.map(jnp.asarray, params["policy"]),
+                      normalizer=jax.tree.map(jnp.asarray, params["normalizer"]))
+  return state, sac_lib.make_networks(info.obs_size, info.action_size, info.sac), info
+
+
 def load_policy(run_dir: PathLike, *, seed_index: int = 0, wrapped: bool = False,
                 with_env: bool = True
                 ) -> tuple[Callable[[jax.Array], jax.Array], Optional[Any]]:
@@ -228,12 +242,12 @@ def load_policy(run_dir: PathLike, *, seed_index: int = 0, wrapped: bool = False
                           f"({seeds} seed(s)), got {seed_index!r}")
   params, info = restore_policy_params(run_dir)
   one = jax.tree.map(lambda x: jnp.asarray(x[seed_index]), params)
-  state = _PolicyState(policy_params=one["policy"], normalizer=one["normalizer"])
+  state = PolicyState(policy_params=one["policy"], normalizer=one["normalizer"])
   nets = sac_lib.make_networks(info.obs_size, info.action_size, info.sac)
   obs_size = info.obs_size
 
   @jax.jit
-  def act(state: _PolicyState, obs: jax.Array) -> jax.Array:
+  def act(state: PolicyState, obs: jax.Array) -> jax.Array:
     if obs.ndim not in (1, 2) or obs.shape[-1] != obs_size:
       raise ValueError(f"policy_fn: obs must be [{obs_size}] or [N, {obs_size}], got "
                        f"{list(obs.shape)}")
