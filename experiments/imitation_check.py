@@ -138,6 +138,15 @@ PASS_SWIL, PASS_CONTROL = 0.70, 0.40
 # Against the same program's SAC reference arm: SWIL's mean >= PASS_REFERENCE x its.
 PASS_REFERENCE = 0.8
 DEFAULT_STEPS = 300_000
+# The per-env budget in env steps per seed (16 envs, UTD 1, SAC nets 64 x 64, 2 seeds, 4
+# arms: 8 runs in one program), chosen from this 2-core CPU's measured throughput at
+# that config (`python experiments/profile_step.py --env ENV --arms 4 --only physics,sac`,
+# env steps/s of all 8 runs: physics alone / SAC updates alone):
+#   hopper      6487 / 1056 (3 arms)  -> 300k: ~45 min for 4 arms
+#   walker2d    1832 / 1084           -> 300k: ~60 min (SWIL's seed 1 imitated from ~270k)
+#   halfcheetah  973 /  651 (measured while tests ran on the other core) -> 150k: ~35 min
+# ant and humanoid have no CPU budget yet (MJX ant's contacts are the slowest here).
+ENV_STEPS = {"hopper": 300_000, "walker2d": 300_000, "halfcheetah": 150_000}
 # The check's budget (the argparse defaults: UTD 1, SAC nets 64 x 64) and its cells' tag.
 CHECK_UTD, CHECK_HIDDEN = 1.0, 64
 # Session 4's budget (the cpu preset's UTD and the config's SAC nets, 150k steps): untagged.
@@ -151,6 +160,8 @@ def variant_config(env: str, variant: str, arm: str, a: argparse.Namespace):
   over = VARIANTS[variant]
   base = {"env": {"name": env, "backend": a.backend}, "total_steps": a.steps,
           "eval_every": a.eval_every, "checkpoint_every": 0, "num_demos": 1, "seed": a.seed}
+  if getattr(a, "demos", None):
+    base["demos"] = a.demos
   budget = {k: v for k, v in (("utd_ratio", a.utd), ("num_envs", a.num_envs)) if v is not None}
   if a.hidden is not None:   # SAC's policy and Q nets, [H, H]
     budget["sac"] = {"policy_hidden": [a.hidden] * 2, "q_hidden": [a.hidden] * 2}
@@ -245,7 +256,8 @@ def budget_tag(a: argparse.Namespace) -> str:
     return ""
   envs = "" if a.num_envs is None else f"-e{a.num_envs}"
   nets = "" if hidden == LEGACY_HIDDEN else f"-h{hidden}"
-  return f"_utd{utd:g}-{a.steps // 1000}k{envs}{nets}"
+  demos = f"-d{Path(a.demos).name}" if getattr(a, "demos", None) else ""
+  return f"_utd{utd:g}-{a.steps // 1000}k{envs}{nets}{demos}"
 
 
 def arm_slug(arm: str) -> str:
@@ -283,7 +295,46 @@ def arm_summary(rec: dict) -> dict:
       "wall_seconds": rec["wall_seconds"], "train_seconds": rec["train_seconds"],
       "env_steps_per_second": rec["seeds"] * rec["env_steps"] / rec["train_seconds"],
       "commit": rec["commit"], "cell": rec["name"],
+      "behaviour": rec.get("behaviour"),
   }
+
+
+def add_behaviour(cells: Path, env: str, variant: str, tag: str, work: Path,
+                  demo_dir: str, episodes: int) -> None:
+  """Adds the behaviour figure to every arm cell of (env, variant, tag) that lacks one:
+  its final policies' deterministic episodes (common.run_behaviour, read from the arms
+  program's run directory under `work`) beside the demonstrations' own
+  (common.demo_behaviour): episode length and forward velocity, and their ratios."""
+  demos = None
+  by_run: dict = {}
+  for arm in [*ARMS, *ENV_ARMS]:
+    path = cells / f"{cell_name(env, variant, arm, tag)}.json"
+    if not path.exists():
+      continue
+    rec = json.loads(path.read_text())
+    prog = rec.get("one_program")
+    if "behaviour" in rec or not prog:
+      continue
+    run_dir = work / prog["run"]
+    if not (run_dir / "policy.json").exists():
+      print(f"[behaviour] {path.name}: no policy in {run_dir}; skipped", flush=True)
+      continue
+    if prog["run"] not in by_run:
+      print(f"[behaviour] {run_dir}: {episodes} deterministic episodes per run", flush=True)
+      by_run[prog["run"]] = common.run_behaviour(run_dir, episodes=episodes)
+    demos = demos or common.demo_behaviour(demo_dir, env)
+    full = by_run[prog["run"]]
+    lo, hi = prog["runs"]
+    length = full["length_mean_per_run"][lo:hi]
+    velocity = full["forward_velocity_mean_per_run"][lo:hi]
+    rec["behaviour"] = {
+        "episodes": full["episodes"], "demos": demos, "demo_dir": demo_dir,
+        "return_mean_per_seed": full["return_mean_per_run"][lo:hi],
+        "length_mean_per_seed": length, "forward_velocity_mean_per_seed": velocity,
+        "length_ratio_per_seed": [x / demos["length_mean"] for x in length],
+        "velocity_ratio_per_seed": [v / demos["forward_velocity_mean"] for v in velocity],
+    }
+    fileio.atomic_write(path, json.dumps(rec, indent=2))
 
 
 def write_summary(results_root: Path, cells: Path, env: str, variant: str,
@@ -355,6 +406,82 @@ def plot_arms(summary: dict, png: Path) -> None:
   plt.close(fig)
 
 
+def _pct(x) -> str:
+  return "-" if x is None else f"{x:.2f}"
+
+
+def render_check_table(results_root: Path) -> str:
+  """experiments/results/imitation_table.md + .json: one row per check summary that has
+  the SAC reference arm (imitation_check_<env>_<platform>*.json): SWIL per seed, mean,
+  IQM with its bootstrap 95% CI over seeds, the controls, the reference, and the SWIL
+  policies' behaviour beside the demos' (episode length and forward velocity ratios)."""
+  rows, out = [], []
+  for path in sorted(results_root.glob("imitation_check_*_*.json")):
+    s = json.loads(path.read_text())
+    arms = s.get("arms", {})
+    if "sac" not in arms or "swil" not in arms:
+      continue
+    sw = arms["swil"]
+    per = sw["normalized_per_seed"]
+    lo, hi = common.bootstrap_ci(per)
+    beh = {arm: (a.get("behaviour") or {}) for arm, a in arms.items()}
+    ratio = lambda arm, k: (float(np.mean(beh[arm][k])) if beh[arm].get(k) else None)
+    ref = s["against_reference"]
+    cfg = s["config"]
+    row = {
+        "env": s["env"], "variant": s["variant"], "file": path.name,
+        "swil_per_seed": per, "swil_mean": sw["normalized_mean"], "swil_iqm": common.iqm(per),
+        "swil_iqm_ci95": [lo, hi],
+        "zero_mean": arms["zero"]["normalized_mean"],
+        "flipped_mean": arms["flipped"]["normalized_mean"],
+        "sac_per_seed": arms["sac"]["normalized_per_seed"],
+        "sac_mean": arms["sac"]["normalized_mean"],
+        "swil_over_sac": ref["swil_over_sac"], "passed_vs_reference": ref["passed"],
+        "length_ratio": {arm: ratio(arm, "length_ratio_per_seed") for arm in arms},
+        "velocity_ratio": {arm: ratio(arm, "velocity_ratio_per_seed") for arm in arms},
+        "budget": {"env_steps": s["env_steps"], "num_envs": s["num_envs"],
+                   "utd_ratio": s["utd_ratio"], "sac_nets": cfg["sac"]["q_hidden"],
+                   "seeds": s["seeds"], "backend": cfg["env"]["backend"]},
+        "device": s["device"], "wall_seconds": s["wall_seconds_total"],
+        "commits": s["commits"], "command": s["command"],
+    }
+    out.append(row)
+    lr, vr = row["length_ratio"], row["velocity_ratio"]
+    b = row["budget"]
+    rows.append(
+        f"| {row['env']} | {', '.join(f'{x:.2f}' for x in per)} | **{row['swil_mean']:.2f}** | "
+        f"{row['swil_iqm']:.2f} [{lo:.2f}, {hi:.2f}] | {row['zero_mean']:.2f} | "
+        f"{row['flipped_mean']:.2f} | {row['sac_mean']:.2f} | {_pct(row['swil_over_sac'])} | "
+        f"{'yes' if ref['passed'] else 'no'} | {_pct(lr.get('swil'))} / {_pct(vr.get('swil'))} | "
+        f"{_pct(lr.get('zero'))} / {_pct(vr.get('zero'))} | {_pct(lr.get('sac'))} / "
+        f"{_pct(vr.get('sac'))} | {b['env_steps'] // 1000}k, {b['num_envs']} envs, UTD "
+        f"{b['utd_ratio']:g}, {'x'.join(map(str, b['sac_nets']))}, {b['seeds']} seeds | "
+        f"{row['device']} | {row['wall_seconds']:.0f} | {', '.join(c[:7] for c in row['commits'])} |")
+  text = "\n".join([
+      "# Does SWIL imitate? One env per row, its controls and SAC reference in one program",
+      "",
+      "Made by `python experiments/imitation_check.py --env ENV` (this table: "
+      "`--render-only`). Normalized return = final deterministic eval return / the demos' "
+      "return. Arms with the same seeds in one program: SWIL, its reward zeroed, its reward "
+      "sign-flipped, and SAC on the env's own reward (the reference: what the budget "
+      "allows). IQM: interquartile mean over seeds, with a percentile-bootstrap 95% CI "
+      "(10k resamples; with 2 seeds it spans the two values). Pass vs the reference: SWIL "
+      f">= {PASS_REFERENCE} x SAC and both controls <= {PASS_CONTROL} and below half of "
+      "SWIL. Behaviour: the final policies' episode length / forward velocity over "
+      "10 deterministic episodes, each as a ratio to the demonstrations' own (1.00 / 1.00: "
+      "as long and as fast as the expert; a policy that stands still scores ~1 / ~0 on an "
+      "env that does not terminate it).",
+      "",
+      "| env | SWIL per seed | SWIL mean | IQM [95% CI] | zero | flipped | SAC ref | "
+      "SWIL / SAC | pass vs ref | SWIL length / velocity | zero length / velocity | "
+      "SAC length / velocity | budget | device | wall s | commit |",
+      "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+      *rows, ""])
+  fileio.atomic_write(results_root / "imitation_table.md", text)
+  fileio.atomic_write(results_root / "imitation_table.json", json.dumps(out, indent=2))
+  return text
+
+
 def render_table(results_root: Path, cells: Path, env: str) -> str:
   lines = ["# SWIL imitation ablation (hopper, CPU benchmark)", "",
            "Made by `python experiments/imitation_check.py` (see its docstring for the "
@@ -413,7 +540,8 @@ def main() -> None:
                       "env reward), scaled arms x<a>[/<b>]; all in one program")
   p.add_argument("--seeds", type=int, default=2)
   p.add_argument("--seed", type=int, default=0)
-  p.add_argument("--steps", type=int, default=DEFAULT_STEPS)
+  p.add_argument("--steps", type=int, default=None,
+                 help="env steps per seed (default: ENV_STEPS[env], else 300k)")
   p.add_argument("--utd", type=float, default=CHECK_UTD,
                  help="UTD ratio (the check: 1; the cpu preset's 0.25 gives session 4's "
                       "untagged cells); tags the cells")
@@ -425,11 +553,20 @@ def main() -> None:
   p.add_argument("--eval-every", type=int, default=25_000)
   p.add_argument("--results", default="experiments/results")
   p.add_argument("--work", default="runs/imitation")
-  p.add_argument("--render-only", action="store_true")
+  p.add_argument("--render-only", action="store_true",
+                 help="no training: behaviour figures of finished runs (from --work), "
+                      "summaries and tables")
+  p.add_argument("--demos", default=None,
+                 help="demo directory in our format (default data/<env>): the run's demos "
+                      "and the behaviour figure's reference")
+  p.add_argument("--behaviour-episodes", type=int, default=10,
+                 help="deterministic episodes per final policy for the behaviour figure")
   p.add_argument("--one-program", action=argparse.BooleanOptionalAction, default=True,
                  help="run a SWIL variant's arms in one train() call (reward_factors), "
                       "vmapped with the same seeds; other algorithms run arm by arm")
   a = p.parse_args()
+  if a.steps is None:
+    a.steps = ENV_STEPS.get(a.env, DEFAULT_STEPS)
   root = Path(a.results)
   cells = root / "imitation"
   platform = jax.devices()[0].platform
@@ -458,9 +595,13 @@ def main() -> None:
                         extra={"variant": v, "arm": arm, "budget": budget_tag(a)})
         write_summary(root, cells, a.env, v, a)
         render_table(root, cells, a.env)
+  demo_dir = a.demos or str(common.train.DATA_DIR / a.env)
+  for v in variants:
+    add_behaviour(cells, a.env, v, budget_tag(a), Path(a.work), demo_dir, a.behaviour_episodes)
   for v in VARIANTS:
     write_summary(root, cells, a.env, v, a)
   print(render_table(root, cells, a.env))
+  print(render_check_table(root))
   print(f"total {time.time() - t0:.0f} s on {platform}")
 
 
