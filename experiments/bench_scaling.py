@@ -115,7 +115,7 @@ def time_layout(cfg: TrainConfig, env, imit, expert, layout: sharding.Layout, se
   """Times `repeats` compiled chunks of `layout` after a warm-up chunk."""
   pipe = layout.pipeline(cfg, env, env, imit)
   experts = layout.replicate(expert)
-  keys, _ = train._seed_keys(cfg.seed, seeds)
+  keys, _ = train.seed_keys(cfg.seed, seeds)
   t0 = time.time()
   state = pipe.init(keys, experts)
   jax.block_until_ready(state)

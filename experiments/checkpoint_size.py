@@ -33,7 +33,7 @@ def sizes(cfg, seeds: int) -> dict:
   expert = train.load_expert(cfg, obs, act)
   imit = registry.make(cfg.algo, cfg, obs, act)
   pipe = train.compile_pipeline(offpolicy.make_train(cfg, env, env, imit))
-  keys, _ = train._seed_keys(cfg.seed, seeds)
+  keys, _ = train.seed_keys(cfg.seed, seeds)
   shape = jax.eval_shape(pipe.init, keys, expert.transitions)
   parts = {f.name: state_bytes(getattr(shape, f.name)) for f in dataclasses.fields(shape)}
   return {"state_bytes": state_bytes(shape), "parts": parts,

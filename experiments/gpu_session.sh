@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # One device call: what to run is named by the arguments, results go to $OUT.
-#   bash experiments/gpu_session.sh bench            # throughput: humanoid, ours vs Brax SAC
+#   bash experiments/gpu_session.sh bench            # kernels per SAC update (kernel_count.py),
+#        throughput: humanoid, ours vs Brax SAC, 1/5/10 seeds (CHUNK, REPEATS, SEEDS, BRAX_STEPS)
 #   bash experiments/gpu_session.sh table ant,humanoid  # Table 1 cells: SWIL, 1 demo, 5 seeds,
 #        one process per env; ALGOS, DEMOS, PRESET (fast), STEPS, CELL_S override
 #   bash experiments/gpu_session.sh imitation authors-potential-std,sac-env-reward
@@ -17,9 +18,11 @@ nvidia-smi -L > "$OUT/nvidia-smi.txt" 2>&1 || true
 what=$1; shift
 case "$what" in
   bench)
+    python3 experiments/kernel_count.py --results "$OUT" > "$OUT/kernel_count.log" 2>&1
+    tail -n 7 "$OUT/kernel_count.log"
     timeout "${BENCH_S:-330}" python3 experiments/bench_throughput.py --env humanoid \
-      --chunk 12800 --repeats 2 --seeds "${SEEDS:-1,5,10}" --steps 60000 --out "$OUT" \
-      2>&1 | tee "$OUT/bench.log"
+      --chunk "${CHUNK:-12800}" --repeats "${REPEATS:-2}" --seeds "${SEEDS:-1,5,10}" \
+      --steps "${BRAX_STEPS:-60000}" --out "$OUT" 2>&1 | tee "$OUT/bench.log"
     timeout "${REWARD_S:-60}" python3 experiments/bench_reward.py --out "$OUT" \
       --budget "${REWARD_BUDGET:-0.3}" > "$OUT/bench_reward.log" 2>&1; tail -3 "$OUT/bench_reward.log" ;;
   table)  # table ENV[,ENV...]: one process per env, all in parallel on the one GPU

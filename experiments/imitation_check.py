@@ -96,6 +96,12 @@ VARIANTS = {
                                    {"algo": "sac", "sac": {"alpha_lr": None,
                                                            "policy_delay": 2}}),
     "dac": {"_from": "cpu", **config.PRESETS["old-defaults"], "algo": "dac"},
+    # The paper's baselines at the check's budget with this project's defaults (their own
+    # discriminators and rewards, swil_jax/rewards/baselines.py; BC: 10k gradient steps on
+    # the demo, no env steps but its evaluations). Only the "swil" arm (the algorithm as
+    # configured) means anything for them.
+    **{f"baseline-{algo}": {"_from": "cpu", "algo": algo}
+       for algo in ("bc", "gail", "gail-sn", "dac", "airl", "pwil")},
     # The defaults before issue 13 (max-SW loss, 10 unbounded slices, nearest rule, unit
     # weights, standardized, relabelled per batch, alpha lr 3e-4, no policy delay): the cpu
     # preset + config.PRESETS["old-defaults"] (the defaults are now authors-unit-weight's).
@@ -312,8 +318,9 @@ def add_behaviour(cells: Path, env: str, variant: str, tag: str, work: Path,
     if not path.exists():
       continue
     rec = json.loads(path.read_text())
-    prog = rec.get("one_program")
-    if "behaviour" in rec or not prog:
+    # an arms program's slice of runs, or a cell trained alone (common.run_cell)
+    prog = rec.get("one_program") or {"run": rec["name"], "runs": [0, rec["seeds"]]}
+    if "behaviour" in rec:
       continue
     run_dir = work / prog["run"]
     if not (run_dir / "policy.json").exists():
@@ -457,6 +464,25 @@ def render_check_table(results_root: Path) -> str:
         f"{_pct(vr.get('sac'))} | {b['env_steps'] // 1000}k, {b['num_envs']} envs, UTD "
         f"{b['utd_ratio']:g}, {'x'.join(map(str, b['sac_nets']))}, {b['seeds']} seeds | "
         f"{row['device']} | {row['wall_seconds']:.0f} | {', '.join(c[:7] for c in row['commits'])} |")
+  base_rows = []
+  for path in sorted((results_root / "imitation").glob("*_baseline-*_swil_*.json")):
+    r = json.loads(path.read_text())
+    per = r["normalized_per_seed"]
+    lo_b, hi_b = common.bootstrap_ci(per)
+    beh = r.get("behaviour") or {}
+    lr = float(np.mean(beh["length_ratio_per_seed"])) if beh else None
+    vr = float(np.mean(beh["velocity_ratio_per_seed"])) if beh else None
+    out.append({"env": r["env"], "algo": r["algo"], "variant": r["variant"],
+                "file": path.name, "per_seed": per, "mean": r["normalized_mean"],
+                "iqm": common.iqm(per), "iqm_ci95": [lo_b, hi_b], "length_ratio": lr,
+                "velocity_ratio": vr, "env_steps": r["env_steps"], "seeds": r["seeds"],
+                "device": r["device"], "wall_seconds": r["wall_seconds"],
+                "commit": r["commit"], "command": r["command"]})
+    base_rows.append(
+        f"| {r['env']} | {r['algo']} | {', '.join(f'{x:.2f}' for x in per)} | "
+        f"**{r['normalized_mean']:.2f}** | {common.iqm(per):.2f} [{lo_b:.2f}, {hi_b:.2f}] | "
+        f"{_pct(lr)} / {_pct(vr)} | {r['env_steps'] // 1000}k, {r['seeds']} seeds | "
+        f"{r['device']} | {r['wall_seconds']:.0f} | {(r['commit'] or '')[:7]} |")
   text = "\n".join([
       "# Does SWIL imitate? One env per row, its controls and SAC reference in one program",
       "",
@@ -476,7 +502,17 @@ def render_check_table(results_root: Path) -> str:
       "SWIL / SAC | pass vs ref | SWIL length / velocity | zero length / velocity | "
       "SAC length / velocity | budget | device | wall s | commit |",
       "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
-      *rows, ""])
+      *rows, "",
+      "## Baselines at the same budget",
+      "",
+      "`python experiments/imitation_check.py --env ENV --variants baseline-ALGO --arms swil`: "
+      "the algorithm with this project's defaults at the check's budget (16 envs, UTD 1, "
+      "SAC nets 64 x 64; BC: 10k gradient steps), one program per algorithm.",
+      "",
+      "| env | algo | per seed | mean | IQM [95% CI] | length / velocity | budget | device | "
+      "wall s | commit |",
+      "|---|---|---|---|---|---|---|---|---|---|",
+      *base_rows, ""])
   fileio.atomic_write(results_root / "imitation_table.md", text)
   fileio.atomic_write(results_root / "imitation_table.json", json.dumps(out, indent=2))
   return text

@@ -88,7 +88,7 @@ def main() -> None:
   pipe = offpolicy.make_train(cfg, env, env, imit)
   st = pipe.stages
   sizes = offpolicy.make_sizes(cfg, imit.uses_updates)
-  train_keys, eval_keys = common.train._seed_keys(cfg.seed, a.seeds)
+  train_keys, eval_keys = common.train.seed_keys(cfg.seed, a.seeds)
   keys = jnp.concatenate([train_keys] * a.arms)
   ekeys = jnp.concatenate([eval_keys] * a.arms)
   init = jax.jit(jax.vmap(pipe.init, in_axes=(0, None)))

@@ -243,7 +243,7 @@ class TrainingDiverged(RuntimeError):
   """NaN/inf in losses, params or rewards."""
 
 
-def _seed_keys(seed: int, seeds: int) -> tuple[jax.Array, jax.Array]:
+def seed_keys(seed: int, seeds: int) -> tuple[jax.Array, jax.Array]:
   """Seed i of a sweep is seed `seed + i`: a single run with that seed is identical."""
   base = [jax.random.key(seed + i) for i in range(seeds)]
   return (jnp.stack([jax.random.fold_in(k, 0) for k in base]),
@@ -341,7 +341,7 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequen
     pipe = layout.pipeline(cfg, env, env, imit)
   experts = layout.replicate(expert.transitions)
   sched = pipe.schedule
-  train_keys, eval_keys = _seed_keys(cfg.seed, seeds)
+  train_keys, eval_keys = seed_keys(cfg.seed, seeds)
   init_arg: Any = train_keys
   if factors is not None:   # run a * seeds + j: seed j's keys, factor a
     train_keys, eval_keys = (jnp.concatenate([k] * len(factors)) for k in (train_keys, eval_keys))

@@ -164,7 +164,7 @@ imit = registry.make("sac", cfg, o, a)
 layout = sharding.plan(cfg, seeds=8)
 pipe = layout.pipeline(cfg, env, env, imit)
 experts = layout.replicate(T.load_expert(cfg, o, a).transitions)
-keys, _ = T._seed_keys(0, 8)
+keys, _ = T.seed_keys(0, 8)
 state = jax.eval_shape(pipe.init, keys, experts)   # lowering needs shapes only
 hlo = pipe.chunk.lower(state, experts).compile().as_text()
 ops = r"(all-gather|all-reduce|all-to-all|collective-permute|reduce-scatter)(-start)?\\("
@@ -227,7 +227,7 @@ layout = sharding.plan(cfg, seeds=2)
 assert layout.mode == "envs" and layout.num_devices == 4
 pipe = layout.pipeline(cfg, env, env, imit)
 experts = layout.replicate(expert)
-keys, eval_keys = T._seed_keys(0, 2)
+keys, eval_keys = T.seed_keys(0, 2)
 state = pipe.init(keys, experts)
 metrics = []
 for _ in range(2):

@@ -61,7 +61,7 @@ def test_compiled_pipeline_reuses_its_programs_for_same_shaped_inputs(counted_ma
   imit = registry.make(TINY.algo, TINY, o, a)
   expert = train.load_expert(TINY, o, a).transitions
   pipe = train.compile_pipeline(offpolicy.make_train(TINY, env, env, imit))
-  keys, eval_keys = train._seed_keys(0, 2)
+  keys, eval_keys = train.seed_keys(0, 2)
   state = pipe.init(keys, expert)
   returns = []
   for c in range(4):
