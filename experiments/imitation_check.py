@@ -150,9 +150,9 @@ DEFAULT_STEPS = 300_000
 # env steps/s of all 8 runs: physics alone / SAC updates alone):
 #   hopper      6487 / 1056 (3 arms)  -> 300k: ~45 min for 4 arms
 #   walker2d    1832 / 1084           -> 300k: ~60 min (SWIL's seed 1 imitated from ~270k)
-#   halfcheetah  973 /  651 (measured while tests ran on the other core) -> 150k: ~35 min
+#   halfcheetah  973 /  651 (measured while tests ran on the other core) -> 100k: ~30 min
 # ant and humanoid have no CPU budget yet (MJX ant's contacts are the slowest here).
-ENV_STEPS = {"hopper": 300_000, "walker2d": 300_000, "halfcheetah": 150_000}
+ENV_STEPS = {"hopper": 300_000, "walker2d": 300_000, "halfcheetah": 100_000}
 # The check's budget (the argparse defaults: UTD 1, SAC nets 64 x 64) and its cells' tag.
 CHECK_UTD, CHECK_HIDDEN = 1.0, 64
 # Session 4's budget (the cpu preset's UTD and the config's SAC nets, 150k steps): untagged.

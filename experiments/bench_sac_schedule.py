@@ -1,0 +1,147 @@
+"""The SAC updates of the imitation check: static vs run-time policy-delay schedule, and
+their FLOP rate against this machine's rate for the same matmuls.
+
+  python experiments/bench_sac_schedule.py                    # hopper, the check's config
+  python experiments/bench_sac_schedule.py --env walker2d --arms 4
+
+The check's SAC updates (`offpolicy` Stages.sac_updates: G = 16 updates per iteration,
+replay sample + update + reward statistics, 64 x 64 nets, batch 256, policy_delay 2),
+vmapped over its runs (arms x seeds), compiled twice from the same state:
+  static  : the learner's schedule (G a multiple of the delay: groups of one actor update
+            and delay - 1 critic-only updates, the actor's passes not computed on these);
+  runtime : `sac.update(actor_step=None)`: the actor's step computed on every update and
+            kept by a select on state.steps (the form for G not a multiple of the delay).
+They run interleaved `--repeats` times (this machine is shared: interleaving puts both
+under the same load); reported: every time, best and median, and the largest parameter
+difference after one call (the same maths; XLA fuses the two programs differently).
+
+FLOPs: the matmuls of one update, counted from the layer widths (critic target: policy +
+twin target Q forward; critic loss: twin Q forward and backward; actor: policy forward,
+twin Q forward, backward to the action and the policy weights), against this machine's
+measured rate for a chain of the same [runs, 256, 64] x [runs, 64, 64] batched matmuls.
+
+Writes experiments/results/bench_sac_schedule_<env>_<platform>.json.
+"""
+import argparse
+import dataclasses
+import json
+import statistics
+import time
+from pathlib import Path
+
+import common
+import imitation_check
+import jax
+import jax.numpy as jnp
+
+from swil_jax import fileio, rollout
+from swil_jax import sac as sac_lib
+from swil_jax.learners import offpolicy
+from swil_jax.pipeline import RunInit
+from swil_jax.rewards import registry
+
+
+def mlp_flops(sizes: list[int]) -> int:
+  """Multiply-adds x 2 of one forward pass per sample through Dense layers `sizes`."""
+  return 2 * sum(a * b for a, b in zip(sizes[:-1], sizes[1:]))
+
+
+def update_flops(o: int, a: int, hidden: tuple[int, ...], batch: int, actor: bool) -> int:
+  """Matmul FLOPs of one SAC update (forward 1x, backward 2x: input and weight grads)."""
+  pol = mlp_flops([o, *hidden, 2 * a])
+  q = 2 * mlp_flops([o + a, *hidden, 1])          # twin heads
+  critic = pol + q + 3 * q                         # target (policy + target Q), Q fwd + bwd
+  actor_part = 3 * pol + 2 * q if actor else 0     # policy fwd + bwd, Q fwd + input grads
+  return batch * (critic + actor_part)
+
+
+def matmul_rate(runs: int, batch: int, width: int, reps: int = 200) -> float:
+  """GFLOP/s of a scanned chain of batched [runs, batch, width] x [runs, width, width]."""
+  x = jax.random.normal(jax.random.key(0), (runs, batch, width))
+  w = jax.random.normal(jax.random.key(1), (runs, 8, width, width)) * 0.1
+
+  def f(x, w):
+    def body(x, _):
+      for i in range(8):
+        x = jnp.tanh(jnp.einsum("rbh,rhk->rbk", x, w[:, i]))
+      return x, None
+    return jax.lax.scan(body, x, None, length=reps)[0]
+  g = jax.jit(f).lower(x, w).compile()
+  g(x, w).block_until_ready()
+  best = min(_time(lambda: g(x, w).block_until_ready()) for _ in range(3))
+  return 2 * runs * batch * width * width * 8 * reps / best / 1e9
+
+
+def _time(fn) -> float:
+  t0 = time.perf_counter()
+  fn()
+  return time.perf_counter() - t0
+
+
+def main() -> None:
+  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+  p.add_argument("--env", default="hopper")
+  p.add_argument("--arms", type=int, default=3)
+  p.add_argument("--seeds", type=int, default=2)
+  p.add_argument("--iters", type=int, default=30, help="iterations (G updates each) per call")
+  p.add_argument("--repeats", type=int, default=5)
+  p.add_argument("--results", default="experiments/results")
+  a = p.parse_args()
+  ns = argparse.Namespace(backend="mjx", steps=imitation_check.DEFAULT_STEPS, eval_every=25_000,
+                          seed=0, utd=imitation_check.CHECK_UTD, num_envs=None,
+                          hidden=imitation_check.CHECK_HIDDEN)
+  cfg = imitation_check.variant_config(a.env, imitation_check.CHECK_VARIANT, "swil", ns)
+  env = rollout.make_env(cfg.env)
+  o, act = rollout.obs_size(env), rollout.action_size(env)
+  expert = common.train.load_expert(cfg, o, act).transitions
+  imit = registry.make(cfg.algo, cfg, o, act)
+  runs = a.arms * a.seeds
+  keys = jnp.concatenate([common.train.seed_keys(0, a.seeds)[0]] * a.arms)
+  factors = jnp.repeat(jnp.asarray(([1.0, 0.0, -1.0] * a.arms)[: a.arms]), a.seeds)
+  original = sac_lib.update
+  programs, state = {}, None
+  for name in ("static", "runtime"):
+    # runtime: every update decides at run time (what G not a multiple of the delay gets)
+    sac_lib.update = original if name == "static" else (
+        lambda *args, actor_step=None, **kw: original(*args, actor_step=None, **kw))
+    pipe = offpolicy.make_train(cfg, env, env, imit)
+    if state is None:
+      state = jax.jit(jax.vmap(pipe.init, in_axes=(0, None)))(
+          RunInit(keys, factors, jnp.zeros(runs)), expert)
+    f = jax.jit(jax.vmap(lambda s, k, pipe=pipe: jax.lax.scan(
+        lambda c, kk: pipe.stages.sac_updates(c, kk), s, jax.random.split(k, a.iters))))
+    programs[name] = f.lower(state, keys).compile()
+  sac_lib.update = original
+  times = {k: [] for k in programs}
+  for _ in range(a.repeats):
+    for name, c in programs.items():
+      times[name].append(_time(lambda c=c: jax.block_until_ready(c(state, keys))))
+  outs = {k: c(state, keys)[0].sac for k, c in programs.items()}
+  diff = max(float(jnp.max(jnp.abs(x.astype(jnp.float32) - y.astype(jnp.float32))))
+             for x, y in zip(jax.tree.leaves(outs["static"]), jax.tree.leaves(outs["runtime"])))
+  sizes = offpolicy.make_sizes(cfg, imit.uses_updates)
+  updates = a.iters * sizes.sac_updates_per_iter * runs
+  hidden = cfg.sac.q_hidden
+  flops_static = updates / 2 * (update_flops(o, act, hidden, cfg.sac.batch_size, True)
+                                + update_flops(o, act, hidden, cfg.sac.batch_size, False))
+  flops_runtime = updates * update_flops(o, act, hidden, cfg.sac.batch_size, True)
+  rate = matmul_rate(runs, cfg.sac.batch_size, hidden[0])
+  out = {"env": a.env, "runs": runs, "updates_per_call": updates, "times_s": times,
+         "best_s": {k: min(v) for k, v in times.items()},
+         "median_s": {k: statistics.median(v) for k, v in times.items()},
+         "speedup_best": min(times["runtime"]) / min(times["static"]),
+         "speedup_median": statistics.median(times["runtime"]) / statistics.median(times["static"]),
+         "max_param_difference": diff,
+         "gflops_static": flops_static / min(times["static"]) / 1e9,
+         "gflops_runtime": flops_runtime / min(times["runtime"]) / 1e9,
+         "matmul_gflops_same_shapes": rate,
+         "config": dataclasses.asdict(cfg)}
+  out.update(common.provenance())
+  print(json.dumps({k: v for k, v in out.items() if k != "config"}, indent=1))
+  path = Path(a.results) / f"bench_sac_schedule_{a.env}_{jax.devices()[0].platform}.json"
+  fileio.atomic_write(path, json.dumps(out, indent=2))
+  print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+  main()
