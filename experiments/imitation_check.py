@@ -150,9 +150,9 @@ DEFAULT_STEPS = 300_000
 # env steps/s of all 8 runs: physics alone / SAC updates alone):
 #   hopper      6487 / 1056 (3 arms)  -> 300k: ~45 min for 4 arms
 #   walker2d    1832 / 1084           -> 300k: ~60 min (SWIL's seed 1 imitated from ~270k)
-#   halfcheetah  973 /  651 (measured while tests ran on the other core) -> 100k: ~30 min
+#   halfcheetah  973 /  651 (measured while tests ran on the other core) -> 80k: ~25 min
 # ant and humanoid have no CPU budget yet (MJX ant's contacts are the slowest here).
-ENV_STEPS = {"hopper": 300_000, "walker2d": 300_000, "halfcheetah": 100_000}
+ENV_STEPS = {"hopper": 300_000, "walker2d": 300_000, "halfcheetah": 80_000}
 # The check's budget (the argparse defaults: UTD 1, SAC nets 64 x 64) and its cells' tag.
 CHECK_UTD, CHECK_HIDDEN = 1.0, 64
 # Session 4's budget (the cpu preset's UTD and the config's SAC nets, 150k steps): untagged.
@@ -351,6 +351,9 @@ def write_summary(results_root: Path, cells: Path, env: str, variant: str,
   if not all(p.exists() for p in recs.values()):
     return None
   ref = cells / f"{cell_name(env, variant, 'sac', tag)}.json"
+  same_program = ref.exists()
+  if not same_program:   # SAC on the env reward run as its own program (variant sac-env-reward)
+    ref = cells / f"{cell_name(env, 'sac-env-reward', 'swil', tag)}.json"
   if ref.exists():
     recs["sac"] = ref
   recs = {arm: json.loads(p.read_text()) for arm, p in recs.items()}
@@ -361,6 +364,7 @@ def write_summary(results_root: Path, cells: Path, env: str, variant: str,
   if "sac" in arms:   # SWIL >= 0.8 x the reference; controls <= 0.40 and < half of SWIL
     r = arms["sac"]["normalized_mean"]
     reference = {"sac_normalized_mean": r, "swil_over_sac": s / r if r > 0 else None,
+                 "same_program": same_program, "cell": recs["sac"]["name"],
                  "criteria": {"swil_over_sac_at_least": PASS_REFERENCE,
                               "controls_at_most": PASS_CONTROL,
                               "controls_below_swil_times": 0.5},
@@ -444,6 +448,7 @@ def render_check_table(results_root: Path) -> str:
         "sac_per_seed": arms["sac"]["normalized_per_seed"],
         "sac_mean": arms["sac"]["normalized_mean"],
         "swil_over_sac": ref["swil_over_sac"], "passed_vs_reference": ref["passed"],
+        "reference_same_program": ref.get("same_program", True),
         "length_ratio": {arm: ratio(arm, "length_ratio_per_seed") for arm in arms},
         "velocity_ratio": {arm: ratio(arm, "velocity_ratio_per_seed") for arm in arms},
         "budget": {"env_steps": s["env_steps"], "num_envs": s["num_envs"],
@@ -458,7 +463,9 @@ def render_check_table(results_root: Path) -> str:
     rows.append(
         f"| {row['env']} | {', '.join(f'{x:.2f}' for x in per)} | **{row['swil_mean']:.2f}** | "
         f"{row['swil_iqm']:.2f} [{lo:.2f}, {hi:.2f}] | {row['zero_mean']:.2f} | "
-        f"{row['flipped_mean']:.2f} | {row['sac_mean']:.2f} | {_pct(row['swil_over_sac'])} | "
+        f"{row['flipped_mean']:.2f} | {row['sac_mean']:.2f}"
+        f"{'' if row['reference_same_program'] else ' (own program)'} | "
+        f"{_pct(row['swil_over_sac'])} | "
         f"{'yes' if ref['passed'] else 'no'} | {_pct(lr.get('swil'))} / {_pct(vr.get('swil'))} | "
         f"{_pct(lr.get('zero'))} / {_pct(vr.get('zero'))} | {_pct(lr.get('sac'))} / "
         f"{_pct(vr.get('sac'))} | {b['env_steps'] // 1000}k, {b['num_envs']} envs, UTD "
@@ -561,7 +568,8 @@ def render_table(results_root: Path, cells: Path, env: str) -> str:
                  f"{'x'.join(map(str, r['config']['sac']['q_hidden']))} | {r['seeds']} | "
                  f"{r['wall_seconds']:.0f} | {r['device']} |")
   text = "\n".join(lines) + "\n"
-  (results_root / "imitation_ablation.md").write_text(text)
+  name = "imitation_ablation.md" if env == "hopper" else f"imitation_ablation_{env}.md"
+  (results_root / name).write_text(text)
   return text
 
 
