@@ -87,10 +87,7 @@ def main() -> None:
   p.add_argument("--repeats", type=int, default=5)
   p.add_argument("--results", default="experiments/results")
   a = p.parse_args()
-  ns = argparse.Namespace(backend="mjx", steps=imitation_check.DEFAULT_STEPS, eval_every=25_000,
-                          seed=0, utd=imitation_check.CHECK_UTD, num_envs=None,
-                          hidden=imitation_check.CHECK_HIDDEN)
-  cfg = imitation_check.variant_config(a.env, imitation_check.CHECK_VARIANT, "swil", ns)
+  cfg = imitation_check.check_config(a.env)
   env = rollout.make_env(cfg.env)
   o, act = rollout.obs_size(env), rollout.action_size(env)
   expert = common.train.load_expert(cfg, o, act).transitions

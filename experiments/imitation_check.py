@@ -182,6 +182,16 @@ def variant_config(env: str, variant: str, arm: str, a: argparse.Namespace):
   return config.with_reward_factor(cfg, arm_factor(arm))
 
 
+def check_config(env: str) -> config.TrainConfig:
+  """The check's SWIL config on `env` with this script's defaults (MJX, the env's
+  ENV_STEPS, UTD 1, SAC nets 64 x 64, evaluations every 25k steps): what the profiling
+  scripts time."""
+  a = argparse.Namespace(backend="mjx", steps=ENV_STEPS.get(env, DEFAULT_STEPS),
+                         eval_every=25_000, seed=0, utd=CHECK_UTD, num_envs=None,
+                         hidden=CHECK_HIDDEN)
+  return variant_config(env, CHECK_VARIANT, "swil", a)
+
+
 def _split_line(line: dict, lo: int, hi: int) -> dict:
   """One metrics line of an arms program cut to runs [lo, hi): per-seed lists sliced,
   their means recomputed (k_per_seed -> k or k_mean)."""

@@ -73,11 +73,7 @@ def main() -> None:
   p.add_argument("--tag", default="", help="suffix of the JSON name (e.g. a variant)")
   p.add_argument("--results", default="experiments/results")
   a = p.parse_args()
-
-  ns = argparse.Namespace(backend="mjx", steps=imitation_check.DEFAULT_STEPS, eval_every=25_000,
-                          seed=0, utd=imitation_check.CHECK_UTD, num_envs=None,
-                          hidden=imitation_check.CHECK_HIDDEN)
-  cfg = imitation_check.variant_config(a.env, imitation_check.CHECK_VARIANT, "swil", ns)
+  cfg = imitation_check.check_config(a.env)
   cfg = config.config_from_dict(config.merge(dataclasses.asdict(cfg), json.loads(a.override)))
   runs = a.arms * a.seeds
   factors = ([1.0, 0.0, -1.0] * a.arms)[: a.arms]
