@@ -1,15 +1,21 @@
 """Does SWIL imitate? One CPU-sized benchmark whose controls must fail in the same run.
 
-  python experiments/imitation_check.py                           # THE check: 3 arms, ~40 min
+  python experiments/imitation_check.py --env walker2d            # 4 arms, one program
+  python experiments/imitation_check.py --env hopper --demos DIR    # another demo set
   python experiments/imitation_check.py --variants authors,unit-relabel --arms swil  # rows
-  python experiments/imitation_check.py --utd 0.25 --hidden 256 --steps 150000   # session 4's budget
-  python experiments/imitation_check.py --render-only             # tables + PNGs from JSON
+  python experiments/imitation_check.py --variants baseline-dac --arms swil   # a baseline
+  python experiments/imitation_check.py --env walker2d --render-only   # tables + PNGs + behaviour
 
 Each *variant* is one SWIL configuration (VARIANTS: the authors' pipeline, and that
-pipeline with one factor changed, and our earlier defaults). Each variant runs up to
-three *arms* with the same seeds: "swil" (the reward as configured), "zero" (reward x 0:
-SAC's entropy bonus alone) and "flipped" (reward x -1), and any scaled arm "x<a>[/<b>]"
-(reward x a/b: a reward-scale row of the ablation table). An arm is one `train()` call
+pipeline with one factor changed, and our earlier defaults) or a baseline. Each variant
+runs up to four *arms* with the same seeds: "swil" (the reward as configured), "zero"
+(reward x 0: SAC's entropy bonus alone), "flipped" (reward x -1) and "sac" (the reward x 0
+plus the env's own reward: SAC on the env reward, the reference of what the budget
+allows), and any scaled arm "x<a>[/<b>]" (reward x a/b: a reward-scale row of the
+ablation table). After training, each arm's final policies are rolled out
+(--behaviour-episodes deterministic episodes) for the behaviour figure: episode length
+and forward velocity as ratios to the demonstrations' own; the check table
+(experiments/results/imitation_table.md) has one row per env. An arm is one `train()` call
 with `--seeds` seeds vmapped; arms run one after the other in this process. With
 `--one-program`, a SWIL variant's arms (those whose cell JSON is missing) run as ONE
 `train(cfg, seeds=S, reward_factors=...)` call instead (runs a * S + j: arm a, seed j, the
