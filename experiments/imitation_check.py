@@ -620,7 +620,8 @@ def main() -> None:
                  help="demo directory in our format (default data/<env>): the run's demos "
                       "and the behaviour figure's reference")
   p.add_argument("--behaviour-episodes", type=int, default=10,
-                 help="deterministic episodes per final policy for the behaviour figure")
+                 help="deterministic episodes per final policy for the behaviour figure "
+                      "(0: none)")
   p.add_argument("--one-program", action=argparse.BooleanOptionalAction, default=True,
                  help="run a SWIL variant's arms in one train() call (reward_factors), "
                       "vmapped with the same seeds; other algorithms run arm by arm")
@@ -656,7 +657,7 @@ def main() -> None:
         write_summary(root, cells, a.env, v, a)
         render_table(root, cells, a.env)
   demo_dir = a.demos or str(common.train.DATA_DIR / a.env)
-  for v in variants:
+  for v in variants if a.behaviour_episodes > 0 else ():
     add_behaviour(cells, a.env, v, budget_tag(a), Path(a.work), demo_dir, a.behaviour_episodes)
   for v in VARIANTS:
     write_summary(root, cells, a.env, v, a)
