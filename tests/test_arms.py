@@ -173,10 +173,9 @@ def test_env_factor_adds_the_env_reward(relabel, replace):
                                   reward(imit.set_reward_factor(state, f)))
   env_only = imit.set_reward_factor(state, 0.0, 1.0)
   np.testing.assert_array_equal(reward(env_only), batch.reward)
-  if not relabel:   # observe's reward is what gets stored: the env's own
-    np.testing.assert_array_equal(observe(env_only), fresh.reward)
-  else:             # relabel: the buffer stores the env reward, batches are relabelled
-    np.testing.assert_array_equal(observe(env_only), fresh.reward)
+  # what observe stores is the env's own reward (relabel or not: with relabel the buffer
+  # holds the env reward and batches are relabelled by `reward`, checked above)
+  np.testing.assert_array_equal(observe(env_only), fresh.reward)
   both = imit.set_reward_factor(state, 1.0, 0.5)
   np.testing.assert_allclose(reward(both), np.asarray(reward(state)) + 0.5 * np.asarray(
       batch.reward), rtol=1e-6, atol=1e-6)
