@@ -28,6 +28,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from swil_jax import demos as demos_lib  # noqa: E402
 from swil_jax import rollout, runlog, train  # noqa: E402
+from swil_jax import sharding  # noqa: E402
 from swil_jax.learners import offpolicy  # noqa: E402
 from swil_jax.rewards import registry  # noqa: E402
 from swil_jax.config import EnvConfig, SACConfig, TrainConfig  # noqa: E402
@@ -57,7 +58,7 @@ def time_ours(cfg: TrainConfig, env, seeds: int, repeats: int) -> dict:
   obs, act = rollout.obs_size(env), rollout.action_size(env)
   expert = train.load_expert(cfg, obs, act)
   imit = registry.make(cfg.algo, cfg, obs, act)
-  pipe = train.compile_pipeline(offpolicy.make_train(cfg, env, env, imit))
+  pipe = sharding.compile_pipeline(offpolicy.make_train(cfg, env, env, imit))
   t0 = time.time()
   state = pipe.init(jax.random.split(jax.random.key(0), seeds), expert.transitions)
   jax.block_until_ready(state)

@@ -21,6 +21,8 @@ import jax  # noqa: E402
 from swil_jax import cli  # noqa: E402
 from swil_jax import rollout  # noqa: E402
 from swil_jax import train  # noqa: E402
+from swil_jax import config as config_lib  # noqa: E402
+from swil_jax import sharding  # noqa: E402
 from swil_jax.learners import offpolicy  # noqa: E402
 from swil_jax.rewards import registry  # noqa: E402
 from swil_jax.checkpoint import state_bytes  # noqa: E402
@@ -32,7 +34,7 @@ def sizes(cfg, seeds: int) -> dict:
   obs, act = rollout.obs_size(env), rollout.action_size(env)
   expert = train.load_expert(cfg, obs, act)
   imit = registry.make(cfg.algo, cfg, obs, act)
-  pipe = train.compile_pipeline(offpolicy.make_train(cfg, env, env, imit))
+  pipe = sharding.compile_pipeline(offpolicy.make_train(cfg, env, env, imit))
   keys, _ = train.seed_keys(cfg.seed, seeds)
   shape = jax.eval_shape(pipe.init, keys, expert.transitions)
   parts = {f.name: state_bytes(getattr(shape, f.name)) for f in dataclasses.fields(shape)}
@@ -48,9 +50,9 @@ def main() -> None:
   p.add_argument("--seeds", default="1", help="comma-separated seed counts")
   p.add_argument("--set", nargs="*", default=[], help="config overrides key=value (JSON value)")
   a = p.parse_args()
-  merged = train.PRESETS.get(a.env, {"env": {"name": a.env}})
+  merged = config_lib.PRESETS.get(a.env, {"env": {"name": a.env}})
   if a.preset:
-    merged = train._merge(merged, train.PRESETS[a.preset])
+    merged = config_lib.merge(merged, config_lib.PRESETS[a.preset])
   flat = {}
   for kv in a.set:
     k, v = kv.split("=", 1)
@@ -58,8 +60,8 @@ def main() -> None:
       flat[k] = json.loads(v)
     except json.JSONDecodeError:
       flat[k] = v
-  merged = train._merge(merged, cli._unflatten(flat))
-  cfg = train.config_from_dict(train._merge(merged, {"env": {"name": a.env}}))
+  merged = config_lib.merge(merged, cli.unflatten(flat))
+  cfg = config_lib.config_from_dict(config_lib.merge(merged, {"env": {"name": a.env}}))
   for n in map(int, a.seeds.split(",")):
     s = sizes(cfg, n)
     print(json.dumps({"env": cfg.env.name, "backend": cfg.env.backend, "algo": cfg.algo,

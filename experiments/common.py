@@ -27,6 +27,7 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from swil_jax import fileio, train  # noqa: E402
+from swil_jax import config as config_lib  # noqa: E402
 from swil_jax.config import TrainConfig  # noqa: E402
 
 # The paper's Table 1 (1 demonstration, normalized by the expert), REFERENCES.md.
@@ -52,10 +53,10 @@ def provenance() -> dict:
 
 def base_config(env: str, *, preset: Optional[str] = None, **overrides: Any) -> TrainConfig:
   """The env preset of the CLI (+ a named preset), then keyword overrides (nested dicts)."""
-  merged = train.PRESETS.get(env, {"env": {"name": env}})
+  merged = config_lib.PRESETS.get(env, {"env": {"name": env}})
   if preset:
-    merged = train._merge(merged, train.PRESETS[preset])
-  return train.config_from_dict(train._merge(merged, overrides))
+    merged = config_lib.merge(merged, config_lib.PRESETS[preset])
+  return config_lib.config_from_dict(config_lib.merge(merged, overrides))
 
 
 def result_path(results: Path, name: str) -> Path:

@@ -51,7 +51,7 @@ from swil_jax import config, fileio
 import jax
 import numpy as np
 
-# One factor at a time from the authors' pipeline (train.PRESETS["authors"]).
+# One factor at a time from the authors' pipeline (config.PRESETS["authors"]).
 VARIANTS = {
     "authors": {},
     "authors-relabel": {"reward": {"relabel": True}},
@@ -117,7 +117,7 @@ VARIANTS = {
 # "unit-<factor>": the ablation around the configuration that imitates.
 _SINGLE = ("relabel", "nearest", "unbounded", "expert-label-1", "max-sw", "alpha-lr-3e-4",
            "no-policy-delay", "absorbing", "standardize", "10-slices")
-VARIANTS.update({f"unit-{k}": common.train._merge(VARIANTS["authors-unit-weight"],
+VARIANTS.update({f"unit-{k}": config.merge(VARIANTS["authors-unit-weight"],
                                                   VARIANTS[f"authors-{k}"]) for k in _SINGLE})
 ARMS = {"swil": 1.0, "zero": 0.0, "flipped": -1.0}
 # The reference arm "sac": the SWIL reward zeroed and the env's own reward added (train's
@@ -162,7 +162,7 @@ ENV_STEPS = {"hopper": 300_000, "walker2d": 300_000, "halfcheetah": 80_000}
 # The check's budget (the argparse defaults: UTD 1, SAC nets 64 x 64) and its cells' tag.
 CHECK_UTD, CHECK_HIDDEN = 1.0, 64
 # Session 4's budget (the cpu preset's UTD and the config's SAC nets, 150k steps): untagged.
-LEGACY_UTD = common.train.PRESETS["cpu"]["utd_ratio"]
+LEGACY_UTD = config.PRESETS["cpu"]["utd_ratio"]
 LEGACY_HIDDEN = config.SACConfig().q_hidden[0]
 LEGACY_STEPS = 150_000
 CHECK_TAG = f"_utd{CHECK_UTD:g}-{DEFAULT_STEPS // 1000}k-h{CHECK_HIDDEN}"
@@ -177,13 +177,13 @@ def variant_config(env: str, variant: str, arm: str, a: argparse.Namespace):
   budget = {k: v for k, v in (("utd_ratio", a.utd), ("num_envs", a.num_envs)) if v is not None}
   if a.hidden is not None:   # SAC's policy and Q nets, [H, H]
     budget["sac"] = {"policy_hidden": [a.hidden] * 2, "q_hidden": [a.hidden] * 2}
-  merged = common.train.PRESETS["cpu"]
+  merged = config.PRESETS["cpu"]
   if over.get("_from") == "cpu":   # a reference or old-defaults: cpu preset + over
-    merged = common.train._merge(merged, {k: v for k, v in over.items() if k != "_from"})
+    merged = config.merge(merged, {k: v for k, v in over.items() if k != "_from"})
   else:   # the authors' pipeline (+ one change) at the cpu sizes, UTD 0.25
-    merged = common.train._merge(common.train._merge(common.train.PRESETS["authors"], over),
-                                 common.train.PRESETS["cpu"])
-  cfg = common.train.config_from_dict(common.train._merge(merged, {**base, **budget}))
+    merged = config.merge(config.merge(config.PRESETS["authors"], over),
+                                 config.PRESETS["cpu"])
+  cfg = config.config_from_dict(config.merge(merged, {**base, **budget}))
   # the whole SWIL reward (offset included) is multiplied by the arm's factor
   return config.with_reward_factor(cfg, arm_factor(arm))
 

@@ -35,7 +35,7 @@ from typing import Callable, NamedTuple, Optional
 import jax
 import numpy as np
 
-from swil_jax import brax_compat
+from swil_jax import brax_compat, fileio
 from swil_jax import demos as demos_lib
 from swil_jax import runlog
 
@@ -158,15 +158,15 @@ def _dir_bytes(path: pathlib.Path) -> int:
 def copy_expert_policy(expert_dir: pathlib.Path, out_dir: pathlib.Path
                        ) -> Optional[pathlib.Path]:
   """Copies policy/, policy.json (+ expert.json, curve.json) if < 1 MB."""
-  policy = expert_dir / brax_compat.POLICY_DIR
+  policy = expert_dir / fileio.POLICY_DIR
   if _dir_bytes(policy) >= COPY_LIMIT_BYTES:
     return None
   dest = out_dir / EXPERT_POLICY_DIR
   if dest.exists():
     shutil.rmtree(dest)
   dest.mkdir(parents=True)
-  shutil.copytree(policy, dest / brax_compat.POLICY_DIR)
-  for name in (brax_compat.POLICY_JSON, "expert.json", "curve.json"):
+  shutil.copytree(policy, dest / fileio.POLICY_DIR)
+  for name in (fileio.POLICY_JSON, "expert.json", "curve.json"):
     if (expert_dir / name).is_file():
       shutil.copy2(expert_dir / name, dest / name)
   for p in [dest, *dest.rglob("*")]:
@@ -237,7 +237,7 @@ def make_demos(env_name: str, expert_dir: str, out_dir: str, *,
   picks = picks[:episodes]
   arrays, ids = flatten_episodes(batches, picks)
   dev = jax.devices()[0]
-  policy_files = expert_path / brax_compat.POLICY_DIR
+  policy_files = expert_path / fileio.POLICY_DIR
   meta = {
       "env": env_name,
       "backend": backend,

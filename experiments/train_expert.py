@@ -295,7 +295,7 @@ def _trainer_kwargs(preset: Preset, spec: brax_compat.PolicySpec) -> dict:
             if k not in ("source", "policy_hidden_layer_sizes",
                          "value_hidden_layer_sizes", "hidden_layer_sizes",
                          "activation", "q_network_layer_norm")}
-  factory_kwargs = brax_compat._factory_kwargs(spec)  # pylint: disable=protected-access
+  factory_kwargs = brax_compat.factory_kwargs(spec)  # pylint: disable=protected-access
   if isinstance(preset, PPOPreset):
     from brax.training.agents.ppo import networks as ppo_networks
     kwargs["network_factory"] = functools.partial(

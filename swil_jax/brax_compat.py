@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from swil_jax import fileio
-from swil_jax.fileio import POLICY_DIR, POLICY_JSON  # noqa: F401  (also public here)
+from swil_jax.fileio import POLICY_DIR, POLICY_JSON
 
 PathLike = Union[str, os.PathLike]
 
@@ -206,7 +206,7 @@ class PolicySpec:
                        f"of {_ACTIVATIONS}, got {act!r}")
 
 
-def _factory_kwargs(spec: PolicySpec) -> dict:
+def factory_kwargs(spec: PolicySpec) -> dict:
   from flax import linen  # pylint: disable=g-import-not-at-top
   kwargs = {}
   for key, value in spec.network_kwargs.items():
@@ -226,7 +226,7 @@ def make_networks(spec: PolicySpec):
     preprocess = running_statistics.normalize
   else:
     preprocess = brax_types.identity_observation_preprocessor
-  kwargs = _factory_kwargs(spec)
+  kwargs = factory_kwargs(spec)
   if spec.algo == "ppo":
     from brax.training.agents.ppo import networks as ppo_networks  # pylint: disable=g-import-not-at-top
     return ppo_networks.make_ppo_networks(

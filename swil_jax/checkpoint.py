@@ -95,7 +95,7 @@ def state_bytes(tree: Any) -> int:
   """
   total = 0
   for t in jax.tree.leaves(tree):
-    if _is_key(t):
+    if is_key(t):
       t = jax.eval_shape(jax.random.key_data, t)
     total += int(np.prod(t.shape, dtype=np.int64)) * np.dtype(t.dtype).itemsize
   return total
@@ -117,7 +117,7 @@ def mb(n: Optional[float]) -> str:
   return "unknown" if n is None else f"{n / 1e6:.1f} MB"
 
 
-def _is_key(x: Any) -> bool:
+def is_key(x: Any) -> bool:
   return hasattr(x, "dtype") and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
 
 
@@ -133,7 +133,7 @@ def _to_saveable(tree: Any) -> tuple[dict[str, np.ndarray], dict[str, str]]:
   """Flat {name: host array} of the leaves, and {name: key impl} for PRNG key leaves."""
   arrays, impls = {}, {}
   for i, x in enumerate(jax.tree.leaves(tree)):
-    if _is_key(x):
+    if is_key(x):
       impls[_name(i)] = str(jax.random.key_impl(x))
       x = jax.random.key_data(x)
     arrays[_name(i)] = np.asarray(jax.device_get(x))
@@ -144,7 +144,7 @@ def _abstract(template: Any) -> dict[str, jax.ShapeDtypeStruct]:
   """What orbax should read for each leaf of `template` (concrete or abstract)."""
   out = {}
   for i, t in enumerate(jax.tree.leaves(template)):
-    if _is_key(t):
+    if is_key(t):
       t = jax.eval_shape(jax.random.key_data, t)
     out[_name(i)] = jax.ShapeDtypeStruct(tuple(t.shape), np.dtype(t.dtype))
   return out
@@ -175,7 +175,7 @@ def _from_saved(template: Any, saved: dict[str, Any], integrity: Optional[dict])
     if name in checksums and _crc(x) != checksums[name]:
       raise ValueError(f"checkpoint array {name} ({x.dtype}{list(x.shape)}) fails its CRC-32 "
                        "check: the file is corrupt")
-    if _is_key(t):
+    if is_key(t):
       impl = impls.get(name) or _impl_of(t)
       key = jax.random.wrap_key_data(jax.numpy.asarray(x), impl=impl)
       if key.dtype != t.dtype:

@@ -38,7 +38,7 @@ class _Parser(argparse.ArgumentParser):
     self.exit(2, f"error: {message} (see {self.prog} --help)\n")
 
 
-def _metavar(doc: config_lib.FlagDoc) -> str:
+def flag_metavar(doc: config_lib.FlagDoc) -> str:
   """The allowed values of a config flag, as `--help` shows them after its name."""
   if doc.choices is not None:
     return "{" + ",".join(map(str, doc.choices)) + "}"
@@ -63,10 +63,10 @@ def _add_flags(parser: argparse.ArgumentParser) -> None:
     # argparse %-formats help strings ("seeds % devices").
     text = f"{doc.help} (default {doc.default})".replace("%", "%%")
     groups[section].add_argument("--" + doc.name, dest=doc.name, default=argparse.SUPPRESS,
-                                 metavar=_metavar(doc), help=text)
+                                 metavar=flag_metavar(doc), help=text)
 
 
-def _unflatten(flat: dict[str, Any]) -> dict[str, Any]:
+def unflatten(flat: dict[str, Any]) -> dict[str, Any]:
   out: dict[str, Any] = {}
   for k, v in flat.items():
     parts = k.split(".")
@@ -89,7 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
   for doc in config_lib.flag_docs():   # short flags: --env, --backend
     if doc.alias:
       p.add_argument("--" + doc.alias, dest=doc.name, default=argparse.SUPPRESS,
-                     metavar=_metavar(doc), help=f"same as --{doc.name} (default {doc.default})")
+                     metavar=flag_metavar(doc), help=f"same as --{doc.name} (default {doc.default})")
   p.add_argument("--preset", default=None, metavar="{" + ",".join(PRESETS) + "}",
                  help="named overrides applied after the env preset (swil_jax/config.py: "
                       "PRESETS)")
@@ -113,7 +113,7 @@ def config_from_args(ns: argparse.Namespace) -> TrainConfig:
   flat = {k: v for k, v in vars(ns).items()
           if k not in ("preset", "seeds", "out", "resume", "config", "wandb", "no_progress",
                        "distributed")}
-  explicit = _unflatten(flat)
+  explicit = unflatten(flat)
   env_name = explicit.get("env", {}).get("name", TrainConfig().env.name)
   merged = PRESETS.get(env_name, {})
   if ns.preset is not None:

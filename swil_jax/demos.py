@@ -113,7 +113,7 @@ def _episode_sums(rewards: np.ndarray, episode_ids: np.ndarray,
 # Array validation, shared by save and load.
 
 
-def _validate_arrays(arrays: Mapping[str, np.ndarray], file: PathLike
+def validate_arrays(arrays: Mapping[str, np.ndarray], file: PathLike
                      ) -> dict[str, np.ndarray]:
   """Checks dtypes, shapes, values; returns canonical (f32 / int32) copies."""
   out = {}
@@ -187,7 +187,7 @@ def _validate_arrays(arrays: Mapping[str, np.ndarray], file: PathLike
   return out
 
 
-def _arrays_from_transitions(transitions: Any, episode_ids: Any
+def arrays_from_transitions(transitions: Any, episode_ids: Any
                              ) -> dict[str, np.ndarray]:
   """Accepts a Transition, or a mapping keyed by file or Transition names."""
   if hasattr(transitions, "_asdict"):
@@ -371,7 +371,7 @@ def save_demos(directory: PathLike, transitions: Any, episode_ids: Any,
     for path in (npz_path, meta_path):
       if path.exists():
         raise DemoError(f"{path} exists; pass overwrite=True to replace it")
-  arrays = _validate_arrays(_arrays_from_transitions(transitions, episode_ids),
+  arrays = validate_arrays(arrays_from_transitions(transitions, episode_ids),
                             "transitions")
   if not isinstance(metadata, Mapping):
     raise DemoError(f"metadata must be a mapping, got {type(metadata).__name__}")
@@ -508,7 +508,7 @@ def load_demos(directory: PathLike, *, env_name: Optional[str] = None,
                       parse_constant=_reject_constant)
   except (ValueError, UnicodeDecodeError, OSError) as e:
     raise _err(meta_path, None, f"unreadable or corrupt JSON: {e}") from None
-  arrays = _validate_arrays(_read_npz(npz_path), npz_path)
+  arrays = validate_arrays(_read_npz(npz_path), npz_path)
   _validate_metadata(meta, arrays, meta_path)
   if env_name is not None and meta["env"] != env_name:
     raise _err(meta_path, "env",

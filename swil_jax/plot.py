@@ -229,7 +229,8 @@ def run_labels(run_dirs: Sequence[PathLike]) -> list[str]:
           for lab, r in zip(labels, run_dirs)]
 
 
-def _band(returns: np.ndarray, band: str) -> tuple[np.ndarray, np.ndarray]:
+def seed_band(returns: np.ndarray, band: str) -> tuple[np.ndarray, np.ndarray]:
+  """(low, high) across seeds of returns [T, S] at each eval: min/max or mean +- std (band)."""
   mean = returns.mean(axis=1)
   if band == "minmax":
     return returns.min(axis=1), returns.max(axis=1)
@@ -296,7 +297,7 @@ def plot_runs(run_dirs: Sequence[PathLike], out_path: PathLike, *,
   fig = _agg_figure()
   ax = fig.add_subplot(1, 1, 1)
   for (steps, returns), label in zip(curves, labels):
-    lo, hi = _band(returns, band)
+    lo, hi = seed_band(returns, band)
     (line,) = ax.plot(steps, returns.mean(axis=1), marker="o", markersize=3, label=label)
     if returns.shape[1] > 1:
       ax.fill_between(steps, lo, hi, color=line.get_color(), alpha=0.2, linewidth=0)

@@ -38,7 +38,7 @@ import jax.numpy as jnp
 from swil_jax import config as config_lib
 from swil_jax import fileio
 from swil_jax import sac as sac_lib
-from swil_jax.fileio import POLICY_DIR, POLICY_JSON  # noqa: F401  (also public here)
+from swil_jax.fileio import POLICY_DIR, POLICY_JSON
 
 PathLike = Union[str, os.PathLike]
 _REQUIRED_KEYS = ("env", "sac", "seeds", "obs_size", "action_size")

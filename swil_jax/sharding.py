@@ -74,8 +74,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 from swil_jax import config as config_lib
 from swil_jax.learners import offpolicy
 from swil_jax.config import ConfigError
-from swil_jax.pipeline import (  # noqa: F401  (ShardAxis: re-exported, it lived here)
-    Pipeline, PipelineBuilder, ShardAxis, TrainState)
+from swil_jax.pipeline import Pipeline, PipelineBuilder, TrainState
 
 SEED_AXIS = "seeds"
 ENV_AXIS = "envs"

@@ -6,7 +6,7 @@ algorithms, swil_jax/learners/ppo.py and swil_jax/learners/bc.py for their own):
 swil_jax/sharding.py. The host loop here runs one chunk after another and, between
 chunks, flattens metrics, checks for divergence, evaluates, logs (swil_jax/runlog.py)
 and checkpoints. `python -m swil_jax.train` runs `cli.main`. docs/architecture.md has the
-layers; the names other code used to import from here are re-exported below.
+layers.
 """
 import math
 import numbers
@@ -28,14 +28,8 @@ from swil_jax import runlock
 from swil_jax import sharding
 from swil_jax.learners import bc, ppo
 from swil_jax.rewards import registry
-# Re-exported: the names this module owned before the contracts moved down.
-from swil_jax.config import (  # noqa: F401
-    PRESETS, ConfigError, TrainConfig, config_from_dict)
-from swil_jax.config import merge as _merge  # noqa: F401
-from swil_jax.learners.offpolicy import make_schedule, make_train  # noqa: F401
-from swil_jax.pipeline import (  # noqa: F401
-    Pipeline, RunInit, Schedule, TrainState, checkpoint_chunks)
-from swil_jax.sharding import compile_pipeline  # noqa: F401
+from swil_jax.config import ConfigError, TrainConfig
+from swil_jax.pipeline import Pipeline, RunInit, Schedule, TrainState
 from swil_jax.types import Transition
 
 DATA_DIR = Path(os.environ.get("SWIL_DATA", Path(__file__).resolve().parent.parent / "data"))

@@ -18,9 +18,9 @@ from swil_jax import config, train
 from swil_jax.config import ConfigError, DiscConfig, RewardConfig, TrainConfig
 from swil_jax.rewards import registry
 from swil_jax.rewards.interface import PolicyContext
-from tests.test_swil_options import _transitions
+from tests.test_swil_options import make_transitions
 from conftest import GOAL_ENV
-from tests.test_train import _strip_time, tiny
+from tests.test_train import strip_time, tiny
 
 O, A = 3, 2
 CTX = PolicyContext()
@@ -29,9 +29,9 @@ CTX = PolicyContext()
 def _states(cfg):
   """SWIL of cfg after one update, and its reward object."""
   imit = registry.make("swil", cfg, O, A)
-  state = imit.init(jax.random.key(0), _transitions(jax.random.key(1), 32))
-  state, _ = imit.update(state, _transitions(jax.random.key(2), 32, 3),
-                         _transitions(jax.random.key(3), 32), jax.random.key(4), CTX)
+  state = imit.init(jax.random.key(0), make_transitions(jax.random.key(1), 32))
+  state, _ = imit.update(state, make_transitions(jax.random.key(2), 32, 3),
+                         make_transitions(jax.random.key(3), 32), jax.random.key(4), CTX)
   return imit, state
 
 
@@ -49,8 +49,8 @@ def test_state_factor_is_with_reward_factor(form, absorbing, relabel, replace):
                                         scale=1.7, offset=0.3))
   imit, state = _states(cfg)
   assert float(state.factor) == 1.0
-  batch = _transitions(jax.random.key(7), 12, term_every=4)
-  fresh = _transitions(jax.random.key(8), 8, term_every=3)
+  batch = make_transitions(jax.random.key(7), 12, term_every=4)
+  fresh = make_transitions(jax.random.key(8), 8, term_every=3)
   reward, observe = jax.jit(lambda s: imit.reward(s, batch, CTX)), jax.jit(
       lambda s: imit.observe(s, fresh, CTX))
   for f in (1.0, 0.0, -1.0, 0.37):
@@ -148,7 +148,7 @@ def test_arms_program_equals_separate_runs_and_resumes(goal_demos, x64, tmp_path
   with pytest.raises(ConfigError, match="reward_factors: stored"):
     train.train(cfg, seeds=2, reward_factors=(1.0, 0.0), out_dir=part, resume=True)
   resumed = train.train(cfg, seeds=2, reward_factors=factors, out_dir=part, resume=True)
-  assert _strip_time(resumed.metrics) == _strip_time(arms.metrics)
+  assert strip_time(resumed.metrics) == strip_time(arms.metrics)
   np.testing.assert_array_equal(resumed.eval_returns, arms.eval_returns)
   np.testing.assert_array_equal(jnp.asarray(resumed.state.imitation.factor), [1, 1, -1, -1])
 
@@ -164,8 +164,8 @@ def test_env_factor_adds_the_env_reward(relabel, replace):
                                         scale=1.7, offset=0.3))
   imit, state = _states(cfg)
   assert float(state.env_factor) == 0.0
-  batch = _transitions(jax.random.key(7), 12, term_every=4)
-  fresh = _transitions(jax.random.key(8), 8, term_every=3)
+  batch = make_transitions(jax.random.key(7), 12, term_every=4)
+  fresh = make_transitions(jax.random.key(8), 8, term_every=3)
   reward = jax.jit(lambda s: imit.reward(s, batch, CTX))
   observe = jax.jit(lambda s: imit.observe(s, fresh, CTX)[1])
   for f in (1.0, -1.0, 0.37):
@@ -223,4 +223,4 @@ def test_env_reward_arm_is_recorded_and_resumes(goal_demos, tmp_path):
   with pytest.raises(ConfigError, match="env_reward_factors: stored"):
     train.train(cfg, out_dir=part, resume=True, seeds=1, reward_factors=(1.0, 0.0))
   resumed = train.train(cfg, out_dir=part, resume=True, **kw)
-  assert _strip_time(resumed.metrics) == _strip_time(full.metrics)
+  assert strip_time(resumed.metrics) == strip_time(full.metrics)

@@ -8,9 +8,9 @@ import pytest
 
 from swil_jax import rollout
 from swil_jax.config import EnvConfig
-from tests.test_data import _load_script
+from tests.test_data import load_script
 
-common = _load_script("common")
+common = load_script("common")
 
 
 def test_iqm_is_the_mean_of_the_middle_half():

@@ -66,7 +66,7 @@ def test_help_lists_every_flag_with_its_meaning_values_and_default(capsys):
   assert code == 0 and out.startswith("usage: python -m swil_jax.train")
   text = _words(out)
   for doc in config.flag_docs():
-    metavar = cli._metavar(doc)
+    metavar = cli.flag_metavar(doc)
     assert f"--{doc.name} {metavar} {_words(doc.help)} (default {doc.default})" in text, doc.name
     if doc.choices is not None:
       assert metavar == "{" + ",".join(map(str, doc.choices)) + "}"

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from swil_jax import brax_compat
+from swil_jax import brax_compat, fileio
 from swil_jax import demos as demos_lib
 from swil_jax import probe  # registers point_goal with brax
 
@@ -43,7 +43,7 @@ SHAPE = {probe.NAME: (4, 50)}
 SCRIPTED = {"inverted_pendulum": "pendulum", probe.NAME: "goal"}
 
 
-def _load_script(name: str):
+def load_script(name: str):
   """Imports experiments/<name>.py as a module (experiments/ is no package)."""
   path = ROOT / "experiments" / f"{name}.py"
   spec = importlib.util.spec_from_file_location(f"_exp_{name}", path)
@@ -133,7 +133,7 @@ def test_shipped_expert_policy_reproduces_the_actions(name):
   policy = brax_compat.load_expert_policy(DATA / name / "expert_policy")
   assert policy.info["params_sha256"] == demos.metadata["policy_checksum"]
   assert brax_compat.files_checksum(
-      DATA / name / "expert_policy" / brax_compat.POLICY_DIR
+      DATA / name / "expert_policy" / fileio.POLICY_DIR
   ) == demos.metadata["policy_files_sha256"]
   actions = np.asarray(policy.act(jnp.asarray(demos.observations[:1000])))
   err = np.abs(actions - demos.actions[:1000])
@@ -237,7 +237,7 @@ def test_load_expert_policy_rejects_tampered_checksum(tmp_path):
       network_kwargs={"hidden_layer_sizes": [4]})
   _, norm, policy_params = _random_params(spec, seed=0)
   brax_compat.save_policy(tmp_path, spec, norm, policy_params)
-  path = tmp_path / brax_compat.POLICY_JSON
+  path = tmp_path / fileio.POLICY_JSON
   info = json.loads(path.read_text())
   info["params_sha256"] = "0" * 64
   path.write_text(json.dumps(info))
@@ -298,7 +298,7 @@ def test_observation_size_is_shape_inference():
 
 
 def test_make_demos_episode_bookkeeping():
-  md = _load_script("make_demos")
+  md = load_script("make_demos")
   # T=4 steps, E=3 envs. Env 0 never done; env 1 done at t=1; env 2 at t=3.
   reward = np.array([[1.0, 10.0, 100.0],
                      [2.0, 20.0, 200.0],
@@ -326,12 +326,12 @@ def test_make_demos_episode_bookkeeping():
   np.testing.assert_array_equal(arrays["truncation"], [0, 0, 0, 1] * 2)
   assert arrays["termination"].sum() == 0
   # save_demos accepts the layout as is.
-  demos_lib._validate_arrays(  # pylint: disable=protected-access
-      demos_lib._arrays_from_transitions(arrays, ids), "t")  # pylint: disable=protected-access
+  demos_lib.validate_arrays(  # pylint: disable=protected-access
+      demos_lib.arrays_from_transitions(arrays, ids), "t")  # pylint: disable=protected-access
 
 
 def test_plateau_rule():
-  table = _load_script("expert_table")
+  table = load_script("expert_table")
   curve = lambda pts: [{"env_steps": s, "eval_return": r} for s, r in pts]
   # Last eval 10M: the reference is the last eval at <= 8M (8M: 1000).
   assert table.plateau(curve([(0, 5), (4e6, 600), (8e6, 1000), (10e6, 1040)])
@@ -345,7 +345,7 @@ def test_plateau_rule():
 
 def test_expert_table_row_of_scripted_demos(tmp_path):
   """Demos of a controller (no expert_dir, no training files) say so in the table."""
-  table = _load_script("expert_table")
+  table = load_script("expert_table")
   d = tmp_path / "pendulum"
   d.mkdir()
   (d / "metadata.json").write_text(json.dumps({
@@ -360,7 +360,7 @@ def test_expert_table_row_of_scripted_demos(tmp_path):
 
 
 def test_train_expert_set_overrides_preset_fields():
-  te = _load_script("train_expert")
+  te = load_script("train_expert")
   _, base = te.get_preset("hopper", "sac", "gpu")
   p = te.override_preset(base, ["num_envs=32", "batch_size=256", "reward_scaling=5",
                                 "normalize_observations=false", "hidden_layer_sizes=64,64"])

@@ -16,8 +16,9 @@ from pathlib import Path
 import pytest
 
 from swil_jax import runlock
+from swil_jax import config as config_lib
 from swil_jax.runlock import LOCK_FILE, RunDirLocked, RunLock
-from test_reliability import CHUNK_STEPS, PREFILL, _tiny_config, cli  # noqa: F401 (fixture)
+from test_reliability import CHUNK_STEPS, PREFILL, tiny_config, cli  # noqa: F401 (fixture)
 
 # ============================================================================ part 1: the lock
 
@@ -142,7 +143,7 @@ sys.exit(cli.main(sys.argv[1:]))
 @pytest.fixture(scope="module")
 def short_config(goal_demos, tmp_path_factory) -> Path:
   f = tmp_path_factory.mktemp("lock_cfg") / "short.json"
-  f.write_text(json.dumps(dict(_tiny_config(goal_demos),
+  f.write_text(json.dumps(dict(tiny_config(goal_demos),
                                total_steps=PREFILL + NUM_CHUNKS * CHUNK_STEPS)))
   return f
 
@@ -202,7 +203,7 @@ def test_programmatic_train_on_a_locked_dir_raises_before_the_env_is_built(
     raise AssertionError("the env was built before the lock was checked")
 
   monkeypatch.setattr(train.rollout, "make_env", boom)
-  cfg = train.config_from_dict(json.loads(short_config.read_text()))
+  cfg = config_lib.config_from_dict(json.loads(short_config.read_text()))
   run = tmp_path / "run"
   holder = _hold(run)
   try:

@@ -54,12 +54,12 @@ def test_read_curve_numbers(run):
 
 def test_band_minmax_and_std():
   returns = np.array([[0.0, 10.0, 20.0], [50.0, 50.0, 80.0]])
-  lo, hi = plot._band(returns, "minmax")
+  lo, hi = plot.seed_band(returns, "minmax")
   np.testing.assert_array_equal(lo, [0.0, 50.0])
   np.testing.assert_array_equal(hi, [20.0, 80.0])
   # Row 0: mean 10, population std sqrt((100 + 0 + 100) / 3) = 8.16497.
   # Row 1: mean 60, std sqrt((100 + 100 + 400) / 3) = 14.14214.
-  lo, hi = plot._band(returns, "std")
+  lo, hi = plot.seed_band(returns, "std")
   np.testing.assert_allclose(lo, [10.0 - 8.164966, 60.0 - 14.142136], rtol=1e-6)
   np.testing.assert_allclose(hi, [10.0 + 8.164966, 60.0 + 14.142136], rtol=1e-6)
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from swil_jax import rollout, train
+from swil_jax import sharding
 from swil_jax.learners import ppo
 from swil_jax.rewards import registry
 from swil_jax import sac as sac_lib
@@ -112,7 +113,7 @@ def _run(cfg, ppo_cfg, demos, seeds=1, evaluate=True):
   cfg = dataclasses.replace(cfg, demos=demos)
   expert = train.load_expert(cfg, o, a)
   imit = registry.make(cfg.algo, cfg, o, a)
-  pipe = train.compile_pipeline(ppo.make_pipeline(cfg, env, env, imit, ppo_cfg=ppo_cfg))
+  pipe = sharding.compile_pipeline(ppo.make_pipeline(cfg, env, env, imit, ppo_cfg=ppo_cfg))
   keys = jax.random.split(jax.random.key(0), seeds)
   state = pipe.init(keys, expert.transitions)
   lines = []

@@ -44,7 +44,7 @@ def _assert_same(a, b):
   assert len(la) == len(lb)
   for x, y in zip(la, lb):
     assert x.dtype == y.dtype and x.shape == y.shape
-    if ckpt_lib._is_key(x):
+    if ckpt_lib.is_key(x):
       x, y = jax.random.key_data(x), jax.random.key_data(y)
     np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
@@ -245,7 +245,7 @@ NUM_CHUNKS, CHUNK_STEPS, PREFILL = 12, 400, 256
 TIMING = ("steps_per_sec", "chunk_seconds")
 
 
-def _tiny_config(demos: str) -> dict:
+def tiny_config(demos: str) -> dict:
   return {
       "env": {"name": "point_goal", "backend": "positional", "episode_length": 50},
       "algo": "swil", "demos": demos, "num_demos": 4, "num_envs": 4,
@@ -310,7 +310,7 @@ def full_run(cli, goal_demos, tmp_path_factory):
   """The uninterrupted reference run (and its config file)."""
   root = tmp_path_factory.mktemp("runs")
   cfg_file = root / "tiny.json"
-  cfg_file.write_text(json.dumps(_tiny_config(goal_demos)))
+  cfg_file.write_text(json.dumps(tiny_config(goal_demos)))
   rc, _, err = cli.run("--config", cfg_file, "--out", root / "full")
   assert rc == 0, err[-3000:]
   return root / "full", cfg_file
@@ -489,6 +489,7 @@ def test_divergence_stops_at_the_first_bad_chunk_and_keeps_good_checkpoints(cli,
 from swil_jax import cli as cli_lib  # noqa: E402  (`cli` is the fixture above)
 from swil_jax import demos as demos_lib  # noqa: E402
 from swil_jax import train  # noqa: E402
+from swil_jax import config as config_lib  # noqa: E402
 
 
 def _cfg(**d):
@@ -497,7 +498,7 @@ def _cfg(**d):
           "sac": {"batch_size": 32}}
   for k, v in d.items():
     base[k] = dict(base.get(k, {}), **v) if isinstance(v, dict) else v
-  return train.config_from_dict(base)
+  return config_lib.config_from_dict(base)
 
 
 @pytest.mark.parametrize("changes, seeds, message", [
@@ -523,7 +524,7 @@ def _cfg(**d):
     ({}, 0, "seeds must be a positive integer, got 0"),
 ])
 def test_validate_rejects_bad_numbers(changes, seeds, message):
-  with pytest.raises(train.ConfigError) as e:
+  with pytest.raises(config_lib.ConfigError) as e:
     train.validate(_cfg(**changes), seeds=seeds)
   assert message in str(e.value)
 
@@ -535,8 +536,8 @@ def test_validate_rejects_bad_numbers(changes, seeds, message):
     ({"disc": {"hidden": "a,b"}}, "config key 'disc.hidden': cannot read ['a', 'b'] as tuple"),
 ])
 def test_config_from_dict_rejects_unknown_keys_and_bad_shapes(d, message):
-  with pytest.raises(train.ConfigError) as e:
-    train.config_from_dict(d)
+  with pytest.raises(config_lib.ConfigError) as e:
+    config_lib.config_from_dict(d)
   assert message in str(e.value)
 
 
@@ -585,7 +586,7 @@ def test_existing_run_dir_is_refused_and_left_untouched(capsys, full_run, tmp_pa
   code, err = _main(capsys, "--config", cfg_file, "--out", full)
   assert code == 2 and f"run directory {full} already exists and is not empty; pass --resume" in err
   with pytest.raises(FileExistsError, match="nothing was overwritten"):
-    train.train(train.config_from_dict(json.loads(cfg_file.read_text())), out_dir=str(full))
+    train.train(config_lib.config_from_dict(json.loads(cfg_file.read_text())), out_dir=str(full))
   assert _snapshot(full) == before and sorted(os.listdir(full)) == sorted(
       {p.relative_to(full).parts[0] for p in before})
   # A regular file where the run directory should be.
@@ -594,8 +595,8 @@ def test_existing_run_dir_is_refused_and_left_untouched(capsys, full_run, tmp_pa
   code, err = _main(capsys, "--config", cfg_file, "--out", f)
   assert code == 2 and "exists and is not a directory" in err and f.read_text() == "x"
   # Resuming with a config that differs names the differing fields.
-  changed = train.config_from_dict(dict(json.loads(cfg_file.read_text()), num_envs=8))
-  with pytest.raises(train.ConfigError, match=r"num_envs: stored 4, given 8"):
+  changed = config_lib.config_from_dict(dict(json.loads(cfg_file.read_text()), num_envs=8))
+  with pytest.raises(config_lib.ConfigError, match=r"num_envs: stored 4, given 8"):
     train.train(changed, out_dir=str(full), resume=True)
   assert _snapshot(full) == before
 

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from swil_jax import sac
+from swil_jax import config as config_lib
 from swil_jax.rewards import projection, registry, spaces, swil
 from swil_jax.rewards import sliced_wasserstein as R
 from swil_jax.config import DiscConfig, RewardConfig, SACConfig, TrainConfig
@@ -236,7 +237,7 @@ def test_static_actor_schedule_equals_the_run_time_one():
 O, A = 3, 2
 
 
-def _transitions(key, b, term_every=0):
+def make_transitions(key, b, term_every=0):
   t = _batch(key, b, O, A)
   if term_every:
     t = t._replace(termination=(jnp.arange(b) % term_every == 0).astype(jnp.float32))
@@ -253,16 +254,16 @@ def _swil(**reward_kw):
   cfg = TrainConfig(disc=_DISC,
                     reward=RewardConfig(num_atoms=32, standardize=False, **reward_kw))
   imit = registry.make("swil", cfg, O, A)
-  state = imit.init(jax.random.key(0), _transitions(jax.random.key(1), 32))
-  state, _ = imit.update(state, _transitions(jax.random.key(2), 32, 3),
-                         _transitions(jax.random.key(3), 32), jax.random.key(4), PolicyContext())
+  state = imit.init(jax.random.key(0), make_transitions(jax.random.key(1), 32))
+  state, _ = imit.update(state, make_transitions(jax.random.key(2), 32, 3),
+                         make_transitions(jax.random.key(3), 32), jax.random.key(4), PolicyContext())
   return cfg, imit, state
 
 
 def test_stored_reward_is_the_reward_at_collection():
   _, imit, state = _swil(relabel=False, rule="right", atom_weight="1/n")
   assert imit.relabel is False
-  fresh = _transitions(jax.random.key(5), 16)
+  fresh = make_transitions(jax.random.key(5), 16)
   _, stored = imit.observe(state, fresh, PolicyContext())
   np.testing.assert_allclose(stored, imit.reward(state, fresh, PolicyContext()), rtol=1e-6)
   assert not np.allclose(stored, fresh.reward)
@@ -274,7 +275,7 @@ def test_stored_reward_is_the_reward_at_collection():
 
 def test_stored_reward_with_replacement_is_the_online_reward():
   _, imit, state = _swil(relabel=False, replace_atoms=True, offset=0.5)
-  fresh = _transitions(jax.random.key(6), 8)
+  fresh = make_transitions(jax.random.key(6), 8)
   new_state, stored = imit.observe(state, fresh, PolicyContext())
   x = swil.features(fresh, "sa")
   proj = jax.vmap(lambda v: projection.apply(
@@ -309,7 +310,7 @@ def test_mix_absorbing_draws_uniformly_from_the_augmented_multiset():
 
 def test_absorbing_reward_adds_the_discounted_tail():
   cfg, imit, state = _swil(absorbing=True)
-  batch = _transitions(jax.random.key(7), 12, term_every=4)
+  batch = make_transitions(jax.random.key(7), 12, term_every=4)
   got = imit.reward(state, batch, PolicyContext())
   nets = projection.make_nets(cfg.disc)
   x = jnp.concatenate([spaces.with_absorbing_indicator(swil.features(batch, "sa")),
@@ -333,10 +334,10 @@ def test_absorbing_state_is_learned_as_non_expert():
                     reward=RewardConfig(num_atoms=64, standardize=False, absorbing=True,
                                         rule="right", atom_weight="1/n", relabel=True))
   imit = registry.make("swil", cfg, O, A)
-  state = imit.init(jax.random.key(0), _transitions(jax.random.key(1), 64))
-  policy = _transitions(jax.random.key(2), 64, term_every=2)
-  expert = _transitions(jax.random.key(3), 64)._replace(
-      observation=_transitions(jax.random.key(3), 64).observation + 1.0)
+  state = imit.init(jax.random.key(0), make_transitions(jax.random.key(1), 64))
+  policy = make_transitions(jax.random.key(2), 64, term_every=2)
+  expert = make_transitions(jax.random.key(3), 64)._replace(
+      observation=make_transitions(jax.random.key(3), 64).observation + 1.0)
   step = jax.jit(lambda s, k: imit.update(s, policy, expert, k, PolicyContext())[0])
   for i in range(40):
     state = step(state, jax.random.key(10 + i))
@@ -344,7 +345,7 @@ def test_absorbing_state_is_learned_as_non_expert():
   v = jax.tree.map(lambda x: x[0], state.snapshots)
   p_abs = float(projection.apply(nets, v, spaces.absorbing_features(O, A, "sa")[None])[0, 0])
   assert p_abs > float(jnp.max(state.cache.policy[0]))   # beyond the policy atoms
-  t = _transitions(jax.random.key(4), 4)
+  t = make_transitions(jax.random.key(4), 4)
   r_live = imit.reward(state, t, PolicyContext())
   r_term = imit.reward(state, t._replace(termination=jnp.ones(4)), PolicyContext())
   assert np.all(np.asarray(r_term) < np.asarray(r_live))
@@ -437,13 +438,12 @@ def test_potential_grows_toward_the_expert_where_transport_does_not(x64):
 ])
 def test_bad_option_values_are_refused_before_compiling(over, message):
   from swil_jax import train
-  with pytest.raises(train.ConfigError, match=message.replace("(", r"\(")):
-    train.validate(train.config_from_dict(over))
+  with pytest.raises(config_lib.ConfigError, match=message.replace("(", r"\(")):
+    train.validate(config_lib.config_from_dict(over))
 
 
 def test_authors_preset_and_alpha_lr_none_from_json():
-  from swil_jax import train
-  cfg = train.config_from_dict(train.PRESETS["authors"])
+  cfg = config_lib.config_from_dict(config_lib.PRESETS["authors"])
   assert (cfg.disc.loss, cfg.disc.expert_label, cfg.disc.bounded, cfg.disc.num_slices) == (
       "bce", 0, True, 1)
   assert (cfg.reward.rule, cfg.reward.atom_weight, cfg.reward.relabel,
@@ -451,5 +451,5 @@ def test_authors_preset_and_alpha_lr_none_from_json():
   assert cfg.sac.alpha_lr is None and cfg.sac.policy_delay == 2 and cfg.utd_ratio == 1.0
   # a stored config.json round-trips None
   import json, dataclasses as dc
-  again = train.config_from_dict(json.loads(json.dumps(dc.asdict(cfg))))
+  again = config_lib.config_from_dict(json.loads(json.dumps(dc.asdict(cfg))))
   assert again == cfg

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from swil_jax import rollout, train
+from swil_jax import pipeline, sharding
 from swil_jax.learners import offpolicy
 from swil_jax.rewards import registry
 from conftest import TINY_SAC
@@ -22,7 +23,7 @@ from conftest import TINY_SAC
 TINY = TINY_SAC
 
 
-def _counting(p: train.Pipeline, counts: collections.Counter) -> train.Pipeline:
+def _counting(p: pipeline.Pipeline, counts: collections.Counter) -> pipeline.Pipeline:
   def wrap(name, f):
     @functools.wraps(f)   # the same name: jit's program (and its persistent-cache key) is f's
     def counted(*args):
@@ -60,7 +61,7 @@ def test_compiled_pipeline_reuses_its_programs_for_same_shaped_inputs(counted_ma
   o, a = rollout.obs_size(env), rollout.action_size(env)
   imit = registry.make(TINY.algo, TINY, o, a)
   expert = train.load_expert(TINY, o, a).transitions
-  pipe = train.compile_pipeline(offpolicy.make_train(TINY, env, env, imit))
+  pipe = sharding.compile_pipeline(offpolicy.make_train(TINY, env, env, imit))
   keys, eval_keys = train.seed_keys(0, 2)
   state = pipe.init(keys, expert)
   returns = []

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from swil_jax import train
+from swil_jax import config as config_lib
 from swil_jax.config import DiscConfig, EnvConfig, RewardConfig, SACConfig, TrainConfig
 from conftest import GOAL_ENV
 
@@ -29,7 +30,7 @@ def tiny(demos: str | None = None, **kw) -> TrainConfig:
   return dataclasses.replace(base, **kw)
 
 
-def _strip_time(lines):
+def strip_time(lines):
   return [{k: v for k, v in m.items() if k not in ("steps_per_sec", "chunk_seconds")}
           for m in lines]
 
@@ -65,7 +66,7 @@ def test_resumed_run_reproduces_uninterrupted_run(pendulum_demos, tmp_path):
   train.train(cfg, seeds=1, out_dir=str(part), stop_after_chunks=2)
   assert len((part / "metrics.jsonl").read_text().splitlines()) == 2
   resumed = train.train(cfg, seeds=1, out_dir=str(part), resume=True)
-  assert _strip_time(resumed.metrics) == _strip_time(full.metrics)
+  assert strip_time(resumed.metrics) == strip_time(full.metrics)
   lines = [json.loads(x) for x in (part / "metrics.jsonl").read_text().splitlines()]
   assert [m["env_steps"] for m in lines] == [m["env_steps"] for m in full.metrics]
   jax.tree.map(np.testing.assert_array_equal, jax.device_get(full.policy_params),
@@ -166,8 +167,8 @@ def test_cli_refuses_existing_run_dir(tmp_path):
 
 
 def test_config_rejects_unknown_keys():
-  with pytest.raises(train.ConfigError, match="unknown config key 'sac.gamma'"):
-    train.config_from_dict({"sac": {"gamma": 0.9}})
+  with pytest.raises(config_lib.ConfigError, match="unknown config key 'sac.gamma'"):
+    config_lib.config_from_dict({"sac": {"gamma": 0.9}})
 
 
 def test_checkpoint_every_zero_writes_no_checkpoint_and_the_same_run(tmp_path):
@@ -182,8 +183,8 @@ def test_checkpoint_every_zero_writes_no_checkpoint_and_the_same_run(tmp_path):
   off_ckpt = tmp_path / "off" / "checkpoints"
   assert not off_ckpt.exists() or not [p for p in off_ckpt.iterdir() if p.name.isdigit()]
   assert (tmp_path / "off" / "summary.json").exists()
-  assert _strip_time(off.metrics) == _strip_time(on.metrics)
-  with pytest.raises(train.ConfigError, match="checkpoint_every must be a non-negative"):
+  assert strip_time(off.metrics) == strip_time(on.metrics)
+  with pytest.raises(config_lib.ConfigError, match="checkpoint_every must be a non-negative"):
     train.train(dataclasses.replace(cfg, checkpoint_every=-1))
 
 
@@ -220,7 +221,7 @@ def test_memory_check_names_bytes_device_and_flag(goal_demos):
                             device=_FakeDevice(10**6)) == 3 * 1000 * 24 + 24
   assert train.check_memory(cfg, abstract, runs=3, num_devices=3,
                             device=_FakeDevice(10**6)) == 1000 * 24 + 8
-  with pytest.raises(train.ConfigError) as e:
+  with pytest.raises(config_lib.ConfigError) as e:
     train.check_memory(cfg, abstract, runs=3, num_devices=1, device=_FakeDevice(50_000))
   assert str(e.value) == (
       "the train state needs 72.0 kB per device, of which the replay buffers 72.0 kB "
@@ -242,7 +243,7 @@ def test_oversized_buffer_is_refused_before_compiling(goal_demos, tmp_path):
     handler.emit = records.append
     logging.getLogger("jax").addHandler(handler)
     try:
-      with pytest.raises(train.ConfigError, match=r"replay buffers 48\.00 GB \(buffer_size "
+      with pytest.raises(config_lib.ConfigError, match=r"replay buffers 48\.00 GB \(buffer_size "
                          r"2000000000 x 24 bytes per transition x 1 runs\).*lower --buffer_size"):
         train.train(cfg, out_dir=str(out))
     finally:
@@ -250,5 +251,5 @@ def test_oversized_buffer_is_refused_before_compiling(goal_demos, tmp_path):
   assert not [r for r in records if "Finished XLA compilation" in r.getMessage()
               and "init" in r.getMessage()]
   assert not (out / "config.json").exists()
-  with pytest.raises(train.ConfigError, match="at most 2\\*\\*31 - 1: replay slots are int32"):
+  with pytest.raises(config_lib.ConfigError, match="at most 2\\*\\*31 - 1: replay slots are int32"):
     train.validate(tiny(goal_demos, env=GOAL_ENV, buffer_size=2**31))
