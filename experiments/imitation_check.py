@@ -94,14 +94,14 @@ VARIANTS = {
                                          "atom_weight": "unit"}},
     # References, not SWIL (only the "swil" arm means anything for them): SAC on the
     # ground-truth env reward (what this budget allows at best), and the DAC baseline.
-    # Both pin the pre-change defaults (config.PRESETS["old-defaults"]) as their cells were
+    # Both pin the pre-change defaults (config.PRESETS["max-sw"]) as their cells were
     # run: sac-env-reward then sets the authors' SAC, dac keeps alpha lr 3e-4 and no policy
     # delay; the SWIL fields are pinned too, so the stored configs stay equal (neither reads
     # them).
-    "sac-env-reward": config.merge({"_from": "cpu", **config.PRESETS["old-defaults"]},
+    "sac-env-reward": config.merge({"_from": "cpu", **config.PRESETS["max-sw"]},
                                    {"algo": "sac", "sac": {"alpha_lr": None,
                                                            "policy_delay": 2}}),
-    "dac": {"_from": "cpu", **config.PRESETS["old-defaults"], "algo": "dac"},
+    "dac": {"_from": "cpu", **config.PRESETS["max-sw"], "algo": "dac"},
     # The paper's baselines at the check's budget with this project's defaults (their own
     # discriminators and rewards, swil_jax/rewards/baselines.py; BC: 10k gradient steps on
     # the demo, no env steps but its evaluations). Only the "swil" arm (the algorithm as
@@ -110,8 +110,8 @@ VARIANTS = {
        for algo in ("bc", "gail", "gail-sn", "dac", "airl", "pwil")},
     # The defaults before issue 13 (max-SW loss, 10 unbounded slices, nearest rule, unit
     # weights, standardized, relabelled per batch, alpha lr 3e-4, no policy delay): the cpu
-    # preset + config.PRESETS["old-defaults"] (the defaults are now authors-unit-weight's).
-    "old-defaults": {"_from": "cpu", **config.PRESETS["old-defaults"]},
+    # preset + config.PRESETS["max-sw"] (the defaults are now authors-unit-weight's).
+    "old-defaults": {"_from": "cpu", **config.PRESETS["max-sw"]},
 }
 # The same single factors changed from authors-unit-weight (the closest to passing), as
 # "unit-<factor>": the ablation around the configuration that imitates.

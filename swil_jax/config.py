@@ -312,11 +312,12 @@ PRESETS: dict[str, dict[str, Any]] = {
                 "reward": {"rule": "right", "atom_weight": "1/n", "relabel": False,
                            "standardize": False},
                 "sac": {"alpha_lr": None, "policy_delay": 2}, "utd_ratio": 1.0},
-    # The defaults before they became the authors' pipeline with unit atom weights
-    # (experiments/imitation_check.py variant authors-unit-weight, the one that imitates on
-    # hopper): the max-SW loss on 10 unbounded slices, the nearest rule, standardized
-    # slices, SAC batches relabelled with the current atoms, alpha lr 3e-4, no policy delay.
-    "old-defaults": {"disc": {"loss": "max_sw", "expert_label": 1, "bounded": False,
+    # SWIL with the max-SW discriminator loss on 10 unbounded slices, the nearest rule,
+    # standardized slices, SAC batches relabelled with the current atoms, alpha lr 3e-4, no
+    # policy delay: the configuration of the probe learning checks
+    # (tests/test_learning_check.py) and of the ablation's max-sw rows; on hopper it
+    # imitates less reliably than the defaults (README, "Does it imitate?").
+    "max-sw": {"disc": {"loss": "max_sw", "expert_label": 1, "bounded": False,
                               "num_slices": 10},
                      "reward": {"rule": "nearest", "relabel": True, "standardize": True},
                      "sac": {"alpha_lr": 3e-4, "policy_delay": 1}},
@@ -325,7 +326,7 @@ PRESETS: dict[str, dict[str, Any]] = {
             "utd_ratio": 0.25, "learning_starts": 2_000, "buffer_size": 100_000,
             "log_every": 4_000, "eval_every": 8_000, "checkpoint_every": 20_000,
             "eval_episodes": 4},
-    # SWIL that imitates in ~2 min on a CPU, with controls that fail (issue 13): the probe
+    # SWIL that imitates in ~2 min on a CPU, with controls that fail: the probe
     # env point_goal (swil_jax/probe.py; its 4 scripted demos ship in data/point_goal),
     # 9000 env steps, and the authors' pipeline changed where it failed on this probe:
     # the Kantorovich-potential reward on standardized, unbounded slices with unit

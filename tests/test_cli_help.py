@@ -87,7 +87,7 @@ def test_help_lists_every_flag_with_its_meaning_values_and_default(capsys):
   assert "--sac.alpha_lr FLOAT|none" in text and "--sac.policy_hidden INT,INT,..." in text
   assert "--shard_seeds {true,false} split the seed axis over all devices when seeds % devices" \
       in text
-  assert ("--preset {ant,halfcheetah,hopper,humanoid,walker2d,fast,authors,old-defaults,cpu,"
+  assert ("--preset {ant,halfcheetah,hopper,humanoid,walker2d,fast,authors,max-sw,cpu,"
           "probe}") in text
 
 

@@ -12,7 +12,7 @@ return within 2256 env steps, mean over 2 vmapped seeds.
   SWIL with the old defaults: does not pass it at this budget (xfail, strict, slow).
 Measured on the 2-core CPU (normalized per seed, 2256 steps): SAC 0.60 / 0.70, SWIL with
 the old defaults 0.17 / 0.18, zeroed 0.16 / 0.27, flipped 0.15 / 0.25. (These configs pin
-config.PRESETS["old-defaults"], the defaults those numbers were measured with.)
+config.PRESETS["max-sw"], the defaults those numbers were measured with.)
 
 SWIL's own check (`probe.swil_check_config`: 9000 env steps, the Kantorovich-potential
 reward on the state space): SWIL reaches SWIL_CHECK, and the same run with its reward
@@ -32,7 +32,7 @@ SWIL_CHECK = 0.70
 
 
 def probe_config(demos: str, **kw) -> TrainConfig:
-  return config.config_from_dict(config.PRESETS["old-defaults"],
+  return config.config_from_dict(config.PRESETS["max-sw"],
                                  base=probe.check_config(demos, **kw))
 
 
