@@ -7,7 +7,7 @@
   python experiments/imitation_check.py --env walker2d --render-only   # tables + PNGs + behaviour
 
 Each *variant* is one SWIL configuration (VARIANTS: the authors' pipeline, and that
-pipeline with one factor changed, and our earlier defaults) or a baseline. Each variant
+pipeline with one factor changed, and the max-sw preset) or a baseline. Each variant
 runs up to four *arms* with the same seeds: "swil" (the reward as configured), "zero"
 (reward x 0: SAC's entropy bonus alone), "flipped" (reward x -1) and "sac" (the reward x 0
 plus the env's own reward: SAC on the env reward, the reference of what the budget
@@ -28,8 +28,8 @@ the `cpu` preset's sizes (16 envs, batch 256, learning_starts 2000, 4 eval episo
 UTD 1 with SAC nets of 64 x 64 (`--utd 1 --hidden 64`, the defaults), 300k env steps per
 seed (`--steps`), an eval every `--eval-every` steps, the arms as one program. At this
 budget SAC on the env's own reward reaches 1.07 (variant sac-env-reward), so the bar is
-reachable; at session 4's budget (UTD 0.25, 256 x 256 nets, 150k steps: untagged cells)
-it reached 0.19 and no configuration could pass. Normalized return = eval return / the
+reachable; at the cpu preset's budget (UTD 0.25, 256 x 256 nets, 150k steps: untagged
+cells) it reached 0.19 and no configuration could pass. Normalized return = eval return / the
 demo's return (2900.7 for hopper).
 
 Writes, per (variant, arm), a cell JSON + run dir under experiments/results/imitation/
@@ -37,7 +37,7 @@ Writes, per (variant, arm), a cell JSON + run dir under experiments/results/imit
 arms `experiments/results/imitation_check_<env>_<platform>[_<variant>].json` (the
 CHECK_VARIANT has no suffix) and a PNG of the arms beside it; and
 experiments/results/imitation_ablation.md, the table of every variant's swil arm.
-Pass criteria (issue 13): swil mean normalized >= 0.70 and both controls <= 0.40.
+Pass criteria: swil mean normalized >= 0.70 and both controls <= 0.40.
 """
 import argparse
 import dataclasses
@@ -94,10 +94,10 @@ VARIANTS = {
                                          "atom_weight": "unit"}},
     # References, not SWIL (only the "swil" arm means anything for them): SAC on the
     # ground-truth env reward (what this budget allows at best), and the DAC baseline.
-    # Both pin the pre-change defaults (config.PRESETS["max-sw"]) as their cells were
-    # run: sac-env-reward then sets the authors' SAC, dac keeps alpha lr 3e-4 and no policy
-    # delay; the SWIL fields are pinned too, so the stored configs stay equal (neither reads
-    # them).
+    # Both pin the max-sw preset (config.PRESETS["max-sw"]), the settings their cells were
+    # run with: sac-env-reward then sets the authors' SAC, dac keeps alpha lr 3e-4 and no
+    # policy delay; the SWIL fields are pinned too, so the stored configs stay equal
+    # (neither reads them).
     "sac-env-reward": config.merge({"_from": "cpu", **config.PRESETS["max-sw"]},
                                    {"algo": "sac", "sac": {"alpha_lr": None,
                                                            "policy_delay": 2}}),
@@ -108,10 +108,11 @@ VARIANTS = {
     # configured) means anything for them.
     **{f"baseline-{algo}": {"_from": "cpu", "algo": algo}
        for algo in ("bc", "gail", "gail-sn", "dac", "airl", "pwil")},
-    # The defaults before issue 13 (max-SW loss, 10 unbounded slices, nearest rule, unit
-    # weights, standardized, relabelled per batch, alpha lr 3e-4, no policy delay): the cpu
-    # preset + config.PRESETS["max-sw"] (the defaults are now authors-unit-weight's).
-    "old-defaults": {"_from": "cpu", **config.PRESETS["max-sw"]},
+    # The max-sw preset (max-SW loss, 10 unbounded slices, nearest rule, unit weights,
+    # standardized, relabelled per batch, alpha lr 3e-4, no policy delay): the cpu preset +
+    # config.PRESETS["max-sw"]; it differs from the defaults (authors-unit-weight) in all
+    # of these.
+    "max-sw": {"_from": "cpu", **config.PRESETS["max-sw"]},
 }
 # The same single factors changed from authors-unit-weight (the closest to passing), as
 # "unit-<factor>": the ablation around the configuration that imitates.
@@ -161,10 +162,11 @@ DEFAULT_STEPS = 300_000
 ENV_STEPS = {"hopper": 300_000, "walker2d": 300_000, "halfcheetah": 80_000}
 # The check's budget (the argparse defaults: UTD 1, SAC nets 64 x 64) and its cells' tag.
 CHECK_UTD, CHECK_HIDDEN = 1.0, 64
-# Session 4's budget (the cpu preset's UTD and the config's SAC nets, 150k steps): untagged.
-LEGACY_UTD = config.PRESETS["cpu"]["utd_ratio"]
-LEGACY_HIDDEN = config.SACConfig().q_hidden[0]
-LEGACY_STEPS = 150_000
+# The cpu preset's budget (its UTD 0.25, the config's 256 x 256 SAC nets, 150k steps): its
+# cells carry no budget tag.
+CPU_PRESET_UTD = config.PRESETS["cpu"]["utd_ratio"]
+CPU_PRESET_HIDDEN = config.SACConfig().q_hidden[0]
+CPU_PRESET_STEPS = 150_000
 CHECK_TAG = f"_utd{CHECK_UTD:g}-{DEFAULT_STEPS // 1000}k-h{CHECK_HIDDEN}"
 
 
@@ -178,7 +180,7 @@ def variant_config(env: str, variant: str, arm: str, a: argparse.Namespace):
   if a.hidden is not None:   # SAC's policy and Q nets, [H, H]
     budget["sac"] = {"policy_hidden": [a.hidden] * 2, "q_hidden": [a.hidden] * 2}
   merged = config.PRESETS["cpu"]
-  if over.get("_from") == "cpu":   # a reference or old-defaults: cpu preset + over
+  if over.get("_from") == "cpu":   # a reference, a baseline or max-sw: cpu preset + over
     merged = config.merge(merged, {k: v for k, v in over.items() if k != "_from"})
   else:   # the authors' pipeline (+ one change) at the cpu sizes, UTD 0.25
     merged = config.merge(config.merge(config.PRESETS["authors"], over),
@@ -269,15 +271,16 @@ def run_arms_program(env: str, variant: str, arms: list[str], a: argparse.Namesp
 
 
 def budget_tag(a: argparse.Namespace) -> str:
-  """'' for session 4's budget (cpu preset: UTD 0.25, 256 x 256 nets, 150k steps); else
+  """'' for the cpu preset's budget (UTD 0.25, 256 x 256 nets, 150k steps); else
   e.g. '_utd1-300k-h64' (UTD, thousands of steps, -e<envs> and -h<hidden> if not the
   cpu preset's 16 envs and 256 x 256 nets). CHECK_TAG is the check's own budget."""
-  utd = a.utd if a.utd is not None else LEGACY_UTD
-  hidden = a.hidden if a.hidden is not None else LEGACY_HIDDEN
-  if (utd, a.num_envs, hidden, a.steps) == (LEGACY_UTD, None, LEGACY_HIDDEN, LEGACY_STEPS):
+  utd = a.utd if a.utd is not None else CPU_PRESET_UTD
+  hidden = a.hidden if a.hidden is not None else CPU_PRESET_HIDDEN
+  if (utd, a.num_envs, hidden, a.steps) == (CPU_PRESET_UTD, None, CPU_PRESET_HIDDEN,
+                                            CPU_PRESET_STEPS):
     return ""
   envs = "" if a.num_envs is None else f"-e{a.num_envs}"
-  nets = "" if hidden == LEGACY_HIDDEN else f"-h{hidden}"
+  nets = "" if hidden == CPU_PRESET_HIDDEN else f"-h{hidden}"
   demos = f"-d{Path(a.demos).name}" if getattr(a, "demos", None) else ""
   return f"_utd{utd:g}-{a.steps // 1000}k{envs}{nets}{demos}"
 
@@ -603,8 +606,8 @@ def main() -> None:
   p.add_argument("--steps", type=int, default=None,
                  help="env steps per seed (default: ENV_STEPS[env], else 300k)")
   p.add_argument("--utd", type=float, default=CHECK_UTD,
-                 help="UTD ratio (the check: 1; the cpu preset's 0.25 gives session 4's "
-                      "untagged cells); tags the cells")
+                 help="UTD ratio (the check: 1; the cpu preset's 0.25, with --hidden 256 and "
+                      "--steps 150000, gives the untagged cells); tags the cells")
   p.add_argument("--num-envs", type=int, default=None,
                  help="parallel envs (default: the cpu preset's 16); tags the cells")
   p.add_argument("--hidden", type=int, default=CHECK_HIDDEN,

@@ -4,8 +4,9 @@
   python experiments/probe_check.py --one-program   # SWIL's own check as the test runs it
 
 Arms, same 2 seeds, `swil_jax.probe.check_config` (2256 env steps): "sac" (ground-truth
-reward: the positive control), "swil" (the old defaults, `--preset old-defaults`), "zero" (SWIL reward x 0) and
-"flipped" (x -1); and SWIL's own check, `probe.swil_check_config` (9000 env steps, the
+reward: the positive control), "swil" (the max-sw preset, `--preset max-sw`: max-SW loss,
+10 unbounded slices, nearest rule, relabelled per batch, standardized), "zero" (SWIL reward
+x 0) and "flipped" (x -1); and SWIL's own check, `probe.swil_check_config` (9000 env steps, the
 potential reward on X = S): "potential", "potential-zero", "potential-flipped". Writes experiments/results/probe_check_point_goal_<platform>.json with
 the final normalized return per seed (eval / demo return) and whether each arm reaches
 the check's 0.45. `--one-program`: only SWIL's own check and its two controls, as ONE
@@ -27,7 +28,7 @@ from common import provenance  # noqa: E402
 CHECK = 0.45          # tests/test_learning_check.py: CHECK
 SWIL_CHECK = 0.70     # tests/test_learning_check.py: SWIL_CHECK
 # arm: (config builder, algo, reward factor). The first four: `probe.check_config` (2256
-# steps) with the old SWIL defaults (config.PRESETS["max-sw"], as in
+# steps) with the max-sw preset's SWIL settings (config.PRESETS["max-sw"], as in
 # tests/test_learning_check.py and the committed JSON); the last three: SWIL's own check,
 # `probe.swil_check_config`.
 ARMS = {"sac": ("check", "sac", 1.0), "swil": ("check", "swil", 1.0),
@@ -35,11 +36,11 @@ ARMS = {"sac": ("check", "sac", 1.0), "swil": ("check", "swil", 1.0),
         "potential": ("swil_check", "swil", 1.0), "potential-zero": ("swil_check", "swil", 0.0),
         "potential-flipped": ("swil_check", "swil", -1.0)}
 THRESHOLD = {"check": CHECK, "swil_check": SWIL_CHECK}
-def _check_config_old_defaults(demos: str):
+def _check_config_max_sw(demos: str):
   return config.config_from_dict(config.PRESETS["max-sw"], base=probe.check_config(demos))
 
 
-BUILD = {"check": _check_config_old_defaults, "swil_check": probe.swil_check_config}
+BUILD = {"check": _check_config_max_sw, "swil_check": probe.swil_check_config}
 
 
 def one_program(demos: str, out: dict) -> None:
@@ -80,7 +81,7 @@ def main() -> None:
                         "passes": sum(norm) / 2 >= THRESHOLD[which],
                         "threshold": THRESHOLD[which], "wall_seconds": time.time() - t0}
     print(arm, norm, flush=True)
-  out["config"] = dataclasses.asdict(_check_config_old_defaults(demos))
+  out["config"] = dataclasses.asdict(_check_config_max_sw(demos))
   out["swil_check_config"] = dataclasses.asdict(probe.swil_check_config(demos))
   path = Path(__file__).resolve().parent / "results" / f"probe_check_{probe.NAME}_{out['platform']}.json"
   fileio.atomic_write(path, json.dumps(out, indent=2))

@@ -1,4 +1,4 @@
-"""A learning check that a zero or sign-flipped imitation reward cannot pass (issue 13).
+"""A learning check that a zero or sign-flipped imitation reward cannot pass.
 
 The inverted_pendulum checks of test_train.py also pass with the SWIL reward zeroed or
 flipped (SAC's entropy bonus alone balances the pole), so they show that the trainer
@@ -9,10 +9,12 @@ return within 2256 env steps, mean over 2 vmapped seeds.
 
   positive control: SAC on the env reward passes it;
   negative controls: the SWIL reward zeroed, and sign-flipped, fail it (slow-marked);
-  SWIL with the old defaults: does not pass it at this budget (xfail, strict, slow).
+  SWIL with the max-sw preset (config.PRESETS["max-sw"]: max-SW loss, 10 unbounded
+  slices, nearest rule, relabelled per batch, standardized): does not pass it at this
+  budget (xfail, strict, slow).
 Measured on the 2-core CPU (normalized per seed, 2256 steps): SAC 0.60 / 0.70, SWIL with
-the old defaults 0.17 / 0.18, zeroed 0.16 / 0.27, flipped 0.15 / 0.25. (These configs pin
-config.PRESETS["max-sw"], the defaults those numbers were measured with.)
+the max-sw preset 0.17 / 0.18, zeroed 0.16 / 0.27, flipped 0.15 / 0.25. (These configs pin
+config.PRESETS["max-sw"], the settings those numbers were measured with.)
 
 SWIL's own check (`probe.swil_check_config`: 9000 env steps, the Kantorovich-potential
 reward on the state space): SWIL reaches SWIL_CHECK, and the same run with its reward
@@ -60,7 +62,7 @@ def test_swil_reward_zeroed_or_flipped_fails_the_check(goal_demos, scale):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="SWIL does not reach the check at this budget yet "
-                   "(measured 0.17 / 0.18 with the old defaults; issue 13)")
+                   "(measured 0.17 / 0.18 with the max-sw preset)")
 def test_swil_passes_the_check(goal_demos):
   norm = normalized(probe_config(goal_demos))
   assert norm.mean() >= CHECK, norm

@@ -21,8 +21,9 @@ def tiny(demos: str | None = None, **kw) -> TrainConfig:
       algo="swil" if demos else "sac", demos=demos, num_demos=4, num_envs=4,
       total_steps=1256, learning_starts=256, log_every=500, eval_every=500,
       checkpoint_every=500, eval_episodes=4, buffer_size=10_000,
-      # The defaults before the authors' pipeline became them (config.PRESETS
-      # "old-defaults"): the measured returns below were taken with these.
+      # The max-sw preset's SWIL and SAC settings (config.PRESETS["max-sw"]: max-SW loss,
+      # 10 unbounded slices, nearest rule, relabelled per batch, standardized, alpha lr
+      # 3e-4, no policy delay): the measured returns below were taken with these.
       sac=SACConfig(batch_size=64, alpha_lr=3e-4, policy_delay=1),
       disc=DiscConfig(batch_size=64, loss="max_sw", expert_label=1, bounded=False,
                       num_slices=10),
@@ -46,7 +47,7 @@ def test_sac_with_ground_truth_reward_raises_return():
   assert last >= 150 and last > first + 50, (first, last)
 
 
-@pytest.mark.slow  # passes with the reward zeroed too (issue 13): SWIL's learning claim and
+@pytest.mark.slow  # passes with the reward zeroed too: SWIL's learning claim and
 # its failing controls are tests/test_learning_check.py (point_goal); kept as an end-to-end run
 def test_swil_from_scripted_demos_raises_return_toward_demos(pendulum_demos):
   r = train.train(tiny(pendulum_demos, total_steps=2756), seeds=1)
@@ -96,8 +97,8 @@ BAD_ARGS = [
     (["--preset", "gpu9"], "unknown preset 'gpu9'"),
     (["--sac.batch_size", "512", "--buffer_size", "300"], "larger than buffer_size"),
     (["--reward.space", "xyz"], "unknown reward.space 'xyz'"),
-    # the learners' and baselines' own sections, checked by config.validate too (issue 15:
-    # this printed a traceback after building the env)
+    # the learners' and baselines' own sections, checked by config.validate too (one
+    # line, exit 2, before the env is built)
     (["--algo", "gail-ppo", "--ppo.clip_eps", "-1"], "ppo.clip_eps must be a positive number"),
     (["--algo", "bc", "--bc.num_steps", "0"], "bc.num_steps must be a positive integer"),
     (["--algo", "dac", "--baselines.pwil_beta", "0"], "baselines.pwil_beta must be a positive"),
