@@ -32,25 +32,63 @@ ACTIVATIONS = ("tanh", "relu", "elu", "silu")  # swil_jax/rewards/projection.py:
 DAC_REWARDS = ("logit", "softplus")       # swil_jax/rewards/baselines.py
 BC_LOSSES = ("mse", "nll")                # swil_jax/learners/bc.py
 
-# The algorithms (`--algo`), each with the config fields whose max is its imitation update
-# batch: the replay (and expert) samples of one discriminator / projection-net update, the
-# `update_batch_size` of the reward that swil_jax/rewards/registry.py builds (`make` checks
-# that they agree). (): no imitation updates are scheduled.
-UPDATE_BATCH_FIELDS: dict[str, tuple[str, ...]] = {
-    "airl": ("disc.batch_size",),
-    "bc": (),
-    "dac": ("disc.batch_size",),
-    "gail": ("disc.batch_size",),
-    "gail-ppo": ("disc.batch_size",),   # samples of PPO's rollout, not of a replay buffer
-    "gail-sn": ("disc.batch_size",),
-    "pwil": (),
-    "sac": (),
-    "swil": ("disc.batch_size", "reward.num_atoms"),
+class Algorithm(NamedTuple):
+  """One row of the algorithm table (`--algo NAME`): what a run of NAME builds.
+
+  reward: its imitation reward, as "<module>.<factory>" of swil_jax/rewards/ (the factory
+    is `(cfg, obs_size, action_size) -> ImitationReward`; rewards/registry.py resolves it).
+  learner: "offpolicy" (the SAC scan of learners/offpolicy.py: replay buffer, SAC
+    updates, imitation updates), or an own learner with no replay buffer: "ppo"
+    (learners/ppo.py), "bc" (learners/bc.py).
+  update_batch_fields: the config fields whose max is its imitation update batch (the
+    replay and expert samples of one discriminator / projection-net update: the reward's
+    `update_batch_size`, which `registry.make` checks); () when it makes no updates.
+  reward_factors: whether train(reward_factors=...) may scale its reward per run (arms).
+  help: its meaning in `--help` and README's config table.
+  """
+  reward: str
+  learner: str
+  update_batch_fields: tuple[str, ...]
+  reward_factors: bool
+  help: str
+
+
+LEARNERS = ("offpolicy", "ppo", "bc")
+# The algorithm table: the one place an algorithm is declared. The CLI's `--algo` choices
+# and help, validation, the reward registry and the learner choice all read it.
+ALGORITHM_TABLE: dict[str, Algorithm] = {
+    "swil": Algorithm("swil.make_swil", "offpolicy", ("disc.batch_size", "reward.num_atoms"),
+                      True, "this paper: the sliced-Wasserstein reward, on SAC"),
+    "sac": Algorithm("interface.make_ground_truth", "offpolicy", (), False,
+                     "SAC on the env's own reward: no imitation"),
+    "gail": Algorithm("baselines.make_gail", "offpolicy", ("disc.batch_size",), False,
+                      "GAIL on SAC"),
+    "gail-sn": Algorithm("baselines.make_gail_sn", "offpolicy", ("disc.batch_size",), False,
+                         "GAIL on SAC, spectrally normalised discriminator"),
+    "dac": Algorithm("baselines.make_dac", "offpolicy", ("disc.batch_size",), False,
+                     "DAC on SAC: absorbing states, gradient penalty"),
+    "airl": Algorithm("baselines.make_airl", "offpolicy", ("disc.batch_size",), False,
+                      "AIRL on SAC"),
+    "pwil": Algorithm("baselines.make_pwil", "offpolicy", (), False,
+                      "PWIL on SAC: a greedy Wasserstein coupling to the demos"),
+    # its discriminator samples PPO's rollout, not a replay buffer
+    "gail-ppo": Algorithm("baselines.make_gail_ppo", "ppo", ("disc.batch_size",), False,
+                          "GAIL on PPO, spectrally normalised discriminator"),
+    "bc": Algorithm("baselines.make_bc_reward", "bc", (), False,
+                    "behaviour cloning of the demos: no env steps but its evaluations"),
 }
-ALGORITHMS = tuple(sorted(UPDATE_BATCH_FIELDS))
-# Algorithms with their own learner (swil_jax/learners/ppo.py, learners/bc.py): no replay
-# buffer.
-OWN_LEARNER = ("gail-ppo", "bc")
+ALGORITHMS = tuple(sorted(ALGORITHM_TABLE))
+
+
+def algorithm(name: str) -> Algorithm:
+  """The table's row for `name`; ConfigError naming the valid ones if unknown."""
+  if name not in ALGORITHM_TABLE:
+    raise ConfigError(f"unknown algo {name!r}; valid: {', '.join(ALGORITHMS)}")
+  return ALGORITHM_TABLE[name]
+
+
+def _algo_help() -> str:
+  return "the algorithm: " + "; ".join(f"{n} ({a.help})" for n, a in ALGORITHM_TABLE.items())
 
 
 class ConfigError(ValueError):
@@ -262,10 +300,7 @@ class TrainConfig:
   baselines: BaselineConfig = dataclasses.field(default_factory=BaselineConfig)
   bc: BCConfig = dataclasses.field(default_factory=BCConfig)
   ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
-  algo: str = _opt("swil", "the algorithm: swil (this paper), sac (SAC on the env's own "
-                   "reward: no imitation), gail, gail-sn (GAIL, spectrally normalised "
-                   "discriminator), dac, airl, pwil (all on SAC), gail-ppo (GAIL on PPO), bc "
-                   "(behaviour cloning)", choices=ALGORITHMS)
+  algo: str = _opt("swil", _algo_help(), choices=ALGORITHMS)
   demos: Optional[str] = _opt(None, "demo directory; none: data/<env>")
   num_demos: int = _opt(1, "demo trajectories used: the first n of the demo file")
   subsample: int = _opt(1, "keep every k-th demo transition (random offset per trajectory)")
@@ -435,12 +470,12 @@ def _field(cfg: Any, dotted: str) -> Any:
 
 def update_batch_size(algo: str, cfg: TrainConfig) -> int:
   """Replay samples per imitation update of `algo` under `cfg` (0: it makes no updates)."""
-  return max((_field(cfg, f) for f in UPDATE_BATCH_FIELDS[algo]), default=0)
+  return max((_field(cfg, f) for f in algorithm(algo).update_batch_fields), default=0)
 
 
 def update_batch_formula(algo: str) -> str:
   """How `update_batch_size(algo, .)` reads the config, for messages."""
-  fields = UPDATE_BATCH_FIELDS[algo]
+  fields = algorithm(algo).update_batch_fields
   return fields[0] if len(fields) == 1 else f"max({', '.join(fields)})"
 
 
@@ -546,7 +581,7 @@ def validate(cfg: TrainConfig, *, seeds: int = 1) -> None:
        f"disc.gradient_penalty must be >= 0, got {cfg.disc.gradient_penalty}")
   need(all(h >= 1 for h in cfg.disc.hidden + cfg.sac.policy_hidden + cfg.sac.q_hidden),
        "hidden layer sizes must be positive")
-  if cfg.algo in OWN_LEARNER:
+  if ALGORITHM_TABLE[cfg.algo].learner != "offpolicy":
     return  # no replay buffer / prefill; their learners validate their own settings
   need(cfg.buffer_size <= 2**31 - 1,
        f"buffer_size ({cfg.buffer_size}) must be at most 2**31 - 1: replay slots are int32")
@@ -559,7 +594,7 @@ def validate(cfg: TrainConfig, *, seeds: int = 1) -> None:
   need(max(cfg.sac.batch_size, update_batch) <= max(prefill, 1),
        f"learning_starts ({cfg.learning_starts}) must fill at least one batch: "
        + ", ".join(f"{f}={_field(cfg, f)}"
-                   for f in ("sac.batch_size",) + UPDATE_BATCH_FIELDS[cfg.algo]))
+                   for f in ("sac.batch_size",) + ALGORITHM_TABLE[cfg.algo].update_batch_fields))
   need(cfg.total_steps > prefill,
        f"total_steps ({cfg.total_steps}) must exceed the prefill of learning_starts ({prefill})")
   need(update_batch <= cfg.buffer_size,

@@ -53,22 +53,19 @@ def validate(cfg: TrainConfig, *, seeds: int = 1, devices: Optional[Sequence[Any
   return sharding.plan(cfg, seeds=runs, devices=devices, verbose=verbose)
 
 
-# Algorithms whose reward takes a per-run factor (ImitationReward.set_reward_factor).
-REWARD_FACTOR_ALGOS = ("swil",)
-
-
 def check_reward_factors(cfg: TrainConfig, reward_factors: Optional[Sequence[float]]
                          ) -> Optional[tuple[float, ...]]:
   """train()'s `reward_factors` as a tuple of floats (None stays None); ConfigError if bad.
 
-  They must be a non-empty sequence of finite real numbers, for an algorithm of
-  REWARD_FACTOR_ALGOS.
+  They must be a non-empty sequence of finite real numbers, for an algorithm whose row of
+  config.ALGORITHM_TABLE has reward_factors (its reward takes a per-run factor).
   """
   if reward_factors is None:
     return None
-  if cfg.algo not in REWARD_FACTOR_ALGOS:
+  if not config_lib.algorithm(cfg.algo).reward_factors:
+    takes = [n for n, a in config_lib.ALGORITHM_TABLE.items() if a.reward_factors]
     raise ConfigError(f"reward_factors multiply the SWIL reward: algo must be one of "
-                      f"{', '.join(REWARD_FACTOR_ALGOS)}, got {cfg.algo!r}")
+                      f"{', '.join(takes)}, got {cfg.algo!r}")
   return _real_sequence("reward_factors", reward_factors)
 
 
@@ -244,12 +241,10 @@ def seed_keys(seed: int, seeds: int) -> tuple[jax.Array, jax.Array]:
           jnp.stack([jax.random.fold_in(k, 1) for k in base]))
 
 
-# The algorithm table: algorithms with their own learner instead of SAC's scan
-# (swil_jax/learners/offpolicy.py, the default), by make_pipeline factory; the reward of
-# every algorithm comes from swil_jax/rewards/registry.py.
-ON_POLICY: dict[str, Callable[..., Pipeline]] = {
-    "gail-ppo": ppo.make_pipeline, "bc": bc.make_pipeline}
-assert tuple(ON_POLICY) == config_lib.OWN_LEARNER
+# The own learners of the algorithm table's `learner` column (config.ALGORITHM_TABLE), by
+# name; "offpolicy" (SAC's scan, swil_jax/learners/offpolicy.py) is sharding's default.
+OWN_LEARNERS: dict[str, Callable[..., Pipeline]] = {
+    "ppo": ppo.make_pipeline, "bc": bc.make_pipeline}
 
 
 def train(cfg: TrainConfig, *, seeds: int = 1, reward_factors: Optional[Sequence[float]] = None,
@@ -328,9 +323,10 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequen
   obs_size, action_size = rollout.obs_size(env), rollout.action_size(env)
   expert = load_expert(cfg, obs_size, action_size, demos=demo_file)
   imit = registry.make(cfg.algo, cfg, obs_size, action_size)
-  if cfg.algo in ON_POLICY:  # own learners (PPO, BC): same Pipeline shape, one device
+  learner = config_lib.ALGORITHM_TABLE[cfg.algo].learner
+  if learner in OWN_LEARNERS:  # own learners (PPO, BC): same Pipeline shape, one device
     layout = sharding.Layout("single")
-    pipe = layout.pipeline(cfg, env, env, imit, build=ON_POLICY[cfg.algo])
+    pipe = layout.pipeline(cfg, env, env, imit, build=OWN_LEARNERS[learner])
   else:
     pipe = layout.pipeline(cfg, env, env, imit)
   experts = layout.replicate(expert.transitions)

@@ -59,10 +59,20 @@ def _np_features(t: Transition, space: str = "sa") -> np.ndarray:
                          np.asarray(t.action, np.float64)], -1)
 
 
-def test_registry_lists_every_baseline():
-  names = registry.algorithms()
-  for name in ("gail", "gail-sn", "dac", "airl", "pwil", "gail-ppo", "bc"):
-    assert name in names
+def test_every_algorithm_of_the_table_builds_its_own_reward():
+  from swil_jax import config
+  assert set(config.ALGORITHMS) == {"swil", "sac", "gail", "gail-sn", "dac", "airl", "pwil",
+                                    "gail-ppo", "bc"}
+  for name, row in config.ALGORITHM_TABLE.items():
+    cfg = config.TrainConfig(algo=name)
+    imit = registry.make(name, cfg, 5, 2)
+    assert imit.name == name
+    assert imit.uses_updates == bool(row.update_batch_fields), name
+    if imit.uses_updates:
+      assert imit.update_batch_size == config.update_batch_size(name, cfg)
+    assert row.learner in config.LEARNERS
+  with pytest.raises(config.ConfigError, match="unknown algo 'gial'; valid: airl, bc, dac"):
+    registry.make("gial", config.TrainConfig(), 5, 2)
 
 
 def test_gail_reward_and_entropy_hand_values():

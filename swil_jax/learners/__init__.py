@@ -1,7 +1,8 @@
 """The learners: each builds one seed's `pipeline.Pipeline` from (cfg, env, eval_env, reward).
 
   offpolicy  `make_train`: the SAC scan (collect, SAC updates, imitation updates); the
-             learner of every algorithm not in `train.ON_POLICY`
+             learner of the algorithms whose `learner` is "offpolicy" in
+             `config.ALGORITHM_TABLE`
   ppo        the PPO learner of GAIL-PPO
   bc         behavioural cloning
 

@@ -1,6 +1,6 @@
 """The paper's baselines as `ImitationReward`s: GAIL, GAIL-SN, DAC, AIRL (on SAC) and PWIL.
 
-Registered names (see `registry.algorithms()`):
+Their names in the algorithm table (`config.ALGORITHM_TABLE`):
   "gail"     off-policy GAIL: a binary discriminator D = sigmoid(logit) (expert = 1) on
              replay vs demo features, reward -log(1 - D) = softplus(logit).
   "gail-sn"  the same with spectral normalisation of every discriminator layer (one
@@ -323,6 +323,11 @@ def make_gail_sn(cfg: Any, obs_size: int, action_size: int, *, name: str = "gail
                           gradient_penalty=cfg.disc.gradient_penalty,
                           entropy_coef=baseline_config(cfg).gail_entropy_coef,
                           absorbing=False, reward_kind="softplus")
+
+
+def make_gail_ppo(cfg: Any, obs_size: int, action_size: int) -> interface.ImitationReward:
+  """GAIL-PPO's reward: GAIL-SN's discriminator, named "gail-ppo"."""
+  return make_gail_sn(cfg, obs_size, action_size, name="gail-ppo")
 
 
 def make_dac(cfg: Any, obs_size: int, action_size: int) -> interface.ImitationReward:

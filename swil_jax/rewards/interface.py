@@ -58,8 +58,11 @@ def no_observe(state: Any, fresh: Transition, ctx: PolicyContext) -> tuple[Any, 
   return state, fresh.reward
 
 
-def make_ground_truth() -> ImitationReward:
-  """Plain SAC on the env reward ("--algo sac"): the reference learner."""
+def make_ground_truth(cfg: Any = None, obs_size: int = 0, action_size: int = 0
+                      ) -> ImitationReward:
+  """Plain SAC on the env reward ("--algo sac"): the reference learner. Takes a reward
+  factory's arguments (cfg, obs_size, action_size) and reads none of them."""
+  del cfg, obs_size, action_size
   return ImitationReward(
       name="sac",
       init=lambda key, expert: jnp.zeros(()),

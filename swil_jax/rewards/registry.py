@@ -1,46 +1,33 @@
-"""The registry of imitation algorithms: `--algo` name -> the reward it trains with.
+"""The reward of each algorithm: `--algo` name -> the ImitationReward it trains with.
 
-An explicit table of the built-in rewards (no import-time registration): a reward module
-that fails to import raises its own error here. The interface they implement is
-swil_jax/rewards/interface.py; which config fields size each one's update batch is
-`config.UPDATE_BATCH_FIELDS`, whose names must be this table's.
+The algorithm table is `config.ALGORITHM_TABLE`; each row names its reward factory as
+"<module>.<factory>" of the reward modules imported here (an explicit import, no
+import-time registration: a reward module that fails to import raises its own error
+here). The interface they implement is swil_jax/rewards/interface.py.
 To add an algorithm: docs/architecture.md.
 """
 from typing import Any, Callable
 
 from swil_jax import config as config_lib
-from swil_jax.rewards import baselines, swil
-from swil_jax.rewards.interface import ImitationReward, make_ground_truth
+from swil_jax.rewards import baselines, interface, swil
+from swil_jax.rewards.interface import ImitationReward
 
-# name -> factory(cfg: TrainConfig, obs_size, action_size) -> ImitationReward.
-_FACTORIES: dict[str, Callable[[Any, int, int], ImitationReward]] = {
-    "sac": lambda cfg, o, a: make_ground_truth(),
-    "swil": swil.make_swil,
-    "gail": baselines.make_gail,
-    "gail-sn": baselines.make_gail_sn,
-    "dac": baselines.make_dac,
-    "airl": baselines.make_airl,
-    "pwil": baselines.make_pwil,
-    "gail-ppo": lambda cfg, o, a: baselines.make_gail_sn(cfg, o, a, name="gail-ppo"),
-    "bc": baselines.make_bc_reward,
-}
-if tuple(sorted(_FACTORIES)) != config_lib.ALGORITHMS:
-  raise ImportError(f"swil_jax.rewards.registry lists {sorted(_FACTORIES)} but "
-                    f"config.ALGORITHMS is {config_lib.ALGORITHMS}: add the algorithm to both")
+# The modules a table row's `reward` may name.
+_MODULES = {"swil": swil, "baselines": baselines, "interface": interface}
 
 
-def algorithms() -> tuple[str, ...]:
-  return tuple(sorted(_FACTORIES))
+def factory(name: str) -> Callable[[Any, int, int], ImitationReward]:
+  """The reward factory (cfg, obs_size, action_size) -> ImitationReward of algo `name`."""
+  module, _, fn = config_lib.algorithm(name).reward.partition(".")
+  return getattr(_MODULES[module], fn)
 
 
 def make(name: str, cfg: Any, obs_size: int, action_size: int) -> ImitationReward:
   """Builds the named imitation reward for a TrainConfig."""
-  if name not in _FACTORIES:
-    raise ValueError(f"unknown algo {name!r}; valid: {', '.join(algorithms())}")
-  imit = _FACTORIES[name](cfg, obs_size, action_size)
+  imit = factory(name)(cfg, obs_size, action_size)
   want = config_lib.update_batch_size(name, cfg)
   if imit.uses_updates and imit.update_batch_size != want:
     raise AssertionError(
-        f"{name}: the reward samples {imit.update_batch_size} per update but "
-        f"config.UPDATE_BATCH_FIELDS says {config_lib.update_batch_formula(name)} = {want}")
+        f"{name}: the reward samples {imit.update_batch_size} per update but its "
+        f"update_batch_fields say {config_lib.update_batch_formula(name)} = {want}")
   return imit
