@@ -1,5 +1,5 @@
-"""One-factor variants of `--preset probe` on point_goal (the ad-hoc runs behind
-docs/swil_pipeline.md's session-4 probe table), printed, not written to JSON.
+"""One-factor variants of `--preset probe` on point_goal (the one-factor probe table of
+docs/swil_pipeline.md), printed and written to JSON.
 
   python experiments/probe_variants.py potential,transport,replacement,potential-sa
   python experiments/probe_variants.py potential --arms 1,0,-1 --steps 9000

@@ -1,4 +1,4 @@
-"""The CLI's documentation (issue 15, item 3): every config field's help text and allowed
+"""The CLI's documentation: every config field's help text and allowed
 values live in its dataclass metadata (swil_jax/config.py); `--help` and README's config
 table are generated from it, and a bad choice is one line, exit 2, before any env is built."""
 import dataclasses

@@ -1,4 +1,4 @@
-"""The run-directory lock (swil_jax/runlock.py, issue 15 item 7).
+"""The run-directory lock (swil_jax/runlock.py).
 
 Part 1 locks directories from this process and from tiny `python -c` holders (no JAX, ~1 s).
 Part 2 runs the real CLI on the tiny point_goal config of test_reliability.py (its

@@ -1,5 +1,5 @@
 """Known-harmless third-party noise is filtered at import swil_jax, and nothing else is
-(swil_jax/thirdparty_noise.py, issue 15 item 4)."""
+(swil_jax/thirdparty_noise.py)."""
 import importlib.util
 import os
 import subprocess

@@ -11,8 +11,9 @@ from swil_jax.config import SACConfig
 from swil_jax.types import Transition
 
 OBS, ACT, BATCH = 3, 2, 64
-# alpha lr 3e-4 and an actor step on every update (the defaults before the authors' SAC
-# became them): the probes below count on every update stepping the actor and alpha.
+# alpha lr 3e-4 and an actor step on every update (the max-sw preset's SAC settings; the
+# defaults are the authors' SAC, alpha lr tied to q lr and policy delay 2): the probes
+# below count on every update stepping the actor and alpha.
 SMALL = SACConfig(policy_hidden=(32, 32), q_hidden=(32, 32), batch_size=BATCH,
                   alpha_lr=3e-4, policy_delay=1)
 

@@ -1,4 +1,4 @@
-"""The authors' pipeline choices as options (issue 13): each against hand or NumPy values.
+"""The authors' pipeline choices as options: each against hand or NumPy values.
 
 reward.rule (nearest / right neighbour), reward.atom_weight (unit / 1/n), disc.bounded
 (tanh head), disc.expert_label (BCE orientation), sac.alpha_lr None (tied to q_lr),
@@ -244,8 +244,8 @@ def make_transitions(key, b, term_every=0):
   return t
 
 
-# The projection net of these tests: the max-SW loss on 4 unbounded slices (the defaults
-# before the authors' pipeline became them); the reward's options are each test's.
+# The projection net of these tests: the max-SW loss on 4 unbounded slices (as in the
+# max-sw preset, which has 10); the reward's options are each test's.
 _DISC = DiscConfig(num_slices=4, batch_size=32, loss="max_sw", expert_label=1, bounded=False)
 
 
