@@ -95,6 +95,13 @@ def build_parser() -> argparse.ArgumentParser:
                       "PRESETS)")
   p.add_argument("--seeds", type=int, default=1, metavar="N",
                  help="number of seeds vmapped in one program")
+  p.add_argument("--controls", nargs="?", const=",".join(config_lib.CONTROLS), default=None,
+                 metavar="ARMS",
+                 help="also run control arms beside SWIL in the same program, with the same "
+                      "seeds: without a value the reward zeroed and sign-flipped (zero,flipped);"
+                      " or a comma-separated list of zero, flipped, sac (SAC on the env's own "
+                      "reward). Every per-seed figure then has one row per arm and seed; the "
+                      "summary and swil_jax.plot show each arm; --resume keeps them")
   p.add_argument("--out", default=None, metavar="DIR", help="run directory")
   p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
   p.add_argument("--config", default=None, metavar="FILE",
@@ -109,10 +116,14 @@ def build_parser() -> argparse.ArgumentParser:
   return p
 
 
+# Flags that are not config fields (config flags are only in the namespace when given).
+_CLI_ONLY = ("preset", "seeds", "out", "resume", "config", "wandb", "no_progress", "distributed",
+             "controls")
+
+
 def config_from_args(ns: argparse.Namespace) -> TrainConfig:
   flat = {k: v for k, v in vars(ns).items()
-          if k not in ("preset", "seeds", "out", "resume", "config", "wandb", "no_progress",
-                       "distributed")}
+          if k not in _CLI_ONLY}
   explicit = unflatten(flat)
   env_name = explicit.get("env", {}).get("name", TrainConfig().env.name)
   merged = PRESETS.get(env_name, {})
@@ -129,8 +140,6 @@ def config_from_args(ns: argparse.Namespace) -> TrainConfig:
   return config_from_dict(_merge(merged, explicit))
 
 
-# Flags that are not config fields (config flags are only in the namespace when given).
-_CLI_ONLY = ("preset", "seeds", "out", "resume", "config", "wandb", "no_progress", "distributed")
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -146,7 +155,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         raise ConfigError("--resume needs --out (the run directory to continue)")
       argv_list = list(sys.argv[1:] if argv is None else argv)
       extra = [k for k in vars(ns) if k not in _CLI_ONLY]
-      extra += [k for k in ("preset", "config") if getattr(ns, k) is not None]
+      extra += [k for k in ("preset", "config", "controls") if getattr(ns, k) is not None]
       extra += ["seeds"] if any(a.split("=")[0] == "--seeds" for a in argv_list) else []
       if extra:
         raise ConfigError(f"--resume continues {ns.out} with its stored config.json; drop "
@@ -166,6 +175,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     else:
       cfg = config_from_args(ns)
       seeds, reward_factors, env_reward_factors = ns.seeds, None, None
+      if ns.controls is not None:
+        reward_factors, env_reward_factors = config_lib.control_arms(ns.controls)
   except ConfigError as e:   # train() validates the config (a ConfigError exits 2 below)
     parser.exit(2, f"error: {e}\n")
   from swil_jax.checkpoint import CheckpointError, DiskFull
@@ -194,6 +205,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
   summary = {"eval_return_mean_per_seed": result.eval_returns.mean(axis=1).tolist()}
   if result.normalized_return is not None:
     summary["normalized_return_per_seed"] = result.normalized_return.tolist()
+  if reward_factors is not None:   # the per-seed lists split by arm
+    summary["arms"] = config_lib.split_arms(summary, reward_factors, env_reward_factors, seeds)
   print(json.dumps(summary))
   return 0
 

@@ -91,6 +91,68 @@ def _algo_help() -> str:
   return "the algorithm: " + "; ".join(f"{n} ({a.help})" for n, a in ALGORITHM_TABLE.items())
 
 
+# The arms of a controlled run (`--controls`; train(reward_factors=F, env_reward_factors=G)
+# runs arm a with F[a] x the imitation reward + G[a] x the env's own reward, all arms with
+# the same seeds in one program): name -> (F, G, what it is).
+ARMS: dict[str, tuple[float, float, str]] = {
+    "swil": (1.0, 0.0, "the reward as configured"),
+    "zero": (0.0, 0.0, "reward zeroed (a control: SAC's entropy bonus alone)"),
+    "flipped": (-1.0, 0.0, "reward sign-flipped (a control)"),
+    "sac": (0.0, 1.0, "SAC on the env's own reward (the reference of what the budget allows)"),
+}
+CONTROLS = ("zero", "flipped")   # `--controls` without a list
+
+
+def arm_name(reward_factor: float, env_factor: float = 0.0) -> str:
+  """The ARMS name of (reward factor, env reward weight), else "x<F>" / "x<F>+env<G>"."""
+  for name, (f, g, _) in ARMS.items():
+    if (float(reward_factor), float(env_factor)) == (f, g):
+      return name
+  return f"x{reward_factor:g}" + (f"+env{env_factor:g}" if env_factor else "")
+
+
+def arm_names(reward_factors: Optional[Sequence[float]],
+              env_reward_factors: Optional[Sequence[float]] = None) -> list[str]:
+  """One `arm_name` per arm of a run's factors ([] for a run without factors); a name that
+  two arms share gets "#<arm index>"."""
+  if reward_factors is None:
+    return []
+  env = env_reward_factors if env_reward_factors is not None else [0.0] * len(reward_factors)
+  names = [arm_name(f, g) for f, g in zip(reward_factors, env)]
+  return [f"{n}#{a}" if names.count(n) > 1 else n for a, n in enumerate(names)]
+
+
+def control_arms(spec: str) -> tuple[tuple[float, ...], Optional[tuple[float, ...]]]:
+  """`--controls`' value ("zero,flipped", "zero,flipped,sac", ...) as train()'s
+  (reward_factors, env_reward_factors): the "swil" arm first, then the named arms in
+  order; env_reward_factors None when no arm adds the env reward. ConfigError if a name
+  is unknown, repeated, or "swil" (always run)."""
+  names = [n.strip() for n in spec.split(",") if n.strip()]
+  others = [n for n in ARMS if n != "swil"]
+  bad = [n for n in names if n not in others]
+  if not names or bad:
+    raise ConfigError(f"--controls: unknown arm {', '.join(map(repr, bad)) or repr(spec)}; "
+                      f"give a comma-separated list of {', '.join(others)} (the swil arm "
+                      "always runs)")
+  if len(set(names)) != len(names):
+    raise ConfigError(f"--controls: an arm is named twice in {spec!r}")
+  arms = [ARMS["swil"]] + [ARMS[n] for n in names]
+  env = tuple(g for _, g, _ in arms)
+  return tuple(f for f, _, _ in arms), (env if any(env) else None)
+
+
+def split_arms(per_seed: dict[str, Any], reward_factors: Sequence[float],
+               env_reward_factors: Optional[Sequence[float]], seeds: int
+               ) -> dict[str, dict[str, Any]]:
+  """Per-run lists (run a * seeds + j: arm a, seed j) split by arm: {arm name: {key: the
+  arm's `seeds` values}} for every list of length len(reward_factors) * seeds in
+  `per_seed`."""
+  runs = len(reward_factors) * seeds
+  return {name: {k: v[a * seeds:(a + 1) * seeds] for k, v in per_seed.items()
+                 if isinstance(v, list) and len(v) == runs}
+          for a, name in enumerate(arm_names(reward_factors, env_reward_factors))}
+
+
 class ConfigError(ValueError):
   """A bad configuration or command line, raised before anything is compiled."""
 

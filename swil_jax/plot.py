@@ -250,13 +250,30 @@ def _agg_figure():
   return fig
 
 
+# Legend text of the arms of config.ARMS (other arms show their name, e.g. "x0.5").
+ARM_LABELS = {"swil": "SWIL", "zero": "reward zeroed", "flipped": "sign-flipped",
+              "sac": "SAC on the env reward"}
+
+
+def run_arms(run_dir: PathLike) -> list[tuple[str, slice]]:
+  """The arms of a run with reward factors (`--controls`, train(reward_factors=...)):
+  (arm name, its rows of the per-seed lists: run a * seeds + j is arm a, seed j); [] for a
+  run without arms."""
+  from swil_jax import config as config_lib   # pure Python: no jax
+  record = read_config(run_dir)
+  names = config_lib.arm_names(record.get("reward_factors"), record.get("env_reward_factors"))
+  s = record.get("seeds", 1)
+  return [(n, slice(a * s, (a + 1) * s)) for a, n in enumerate(names)]
+
+
 def plot_runs(run_dirs: Sequence[PathLike], out_path: PathLike, *,
               normalized: Optional[bool] = None, title: Optional[str] = None,
               labels: Optional[Sequence[str]] = None, band: str = "minmax"
               ) -> pathlib.Path:
   """Draws eval return against env steps, one curve per run, into a PNG.
 
-  Each curve is the mean over seeds; the shaded band is the min-max over seeds
+  A run with arms (`run_arms`: SWIL and its controls in one program) draws one curve per
+  arm, labelled "<run label>: <arm>". Each curve is the mean over seeds; the shaded band is the min-max over seeds
   (`band="minmax"`) or mean +/- std over seeds (`band="std"`).
 
   Args:
@@ -294,6 +311,7 @@ def plot_runs(run_dirs: Sequence[PathLike], out_path: PathLike, *,
   if labels is None:
     labels = run_labels(run_dirs)
 
+  curves, labels = split_by_arm(run_dirs, curves, labels)
   fig = _agg_figure()
   ax = fig.add_subplot(1, 1, 1)
   for (steps, returns), label in zip(curves, labels):
@@ -315,6 +333,20 @@ def plot_runs(run_dirs: Sequence[PathLike], out_path: PathLike, *,
   out.parent.mkdir(parents=True, exist_ok=True)
   fig.savefig(out, format="png", dpi=DPI)
   return out
+
+
+def split_by_arm(run_dirs, curves, labels):
+  """One (curve, label) per arm of each run (a run without arms stays one curve)."""
+  out_curves, out_labels = [], []
+  for run, (steps, returns), label in zip(run_dirs, curves, labels):
+    arms = run_arms(run)
+    if arms and arms[-1][1].stop != returns.shape[1]:
+      raise RunDirError(f"{run}: config.json names {len(arms)} arms of "
+                        f"{arms[0][1].stop} seeds, its metrics have {returns.shape[1]} runs")
+    for name, rows in arms or [(None, slice(None))]:
+      out_curves.append((steps, returns[:, rows]))
+      out_labels.append(label if name is None else f"{label}: {ARM_LABELS.get(name, name)}")
+  return out_curves, out_labels
 
 
 def build_parser() -> argparse.ArgumentParser:

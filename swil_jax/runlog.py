@@ -33,7 +33,7 @@ import jax
 
 from swil_jax import fileio
 from swil_jax.checkpoint import DiskFull, free_bytes, is_disk_full, mb, state_bytes
-from swil_jax.config import ConfigError, config_from_dict
+from swil_jax.config import ConfigError, config_from_dict, split_arms
 from swil_jax.runlock import LOCK_FILE
 
 
@@ -138,11 +138,17 @@ def _flatten(d: dict, prefix: str = "") -> dict:
   return out
 
 
-def check_run_dir(out_dir: str, *, resume: bool) -> None:
-  """Refuses to overwrite: an existing non-empty dir needs resume; resume needs a run.
+def check_run_dir(out_dir: str, *, resume: bool, cfg: Any = None, seeds: int = 1,
+                  reward_factors: Optional[Sequence[float]] = None,
+                  env_reward_factors: Optional[Sequence[float]] = None) -> None:
+  """Refuses to overwrite: an existing non-empty dir needs resume; resume needs a run,
+  and (given `cfg`) one whose stored config, seeds and factors are these.
 
+  Reads only: train() runs it before it locks or writes anything, so a refused trainer
+  leaves an existing run directory exactly as it was.
   Raises:
-    FileExistsError naming the directory; nothing on disk is touched.
+    FileExistsError naming the directory, ConfigError naming the fields that differ from
+    the stored config; nothing on disk is touched.
   """
   p = Path(out_dir)
   if p.exists() and not p.is_dir():
@@ -151,9 +157,17 @@ def check_run_dir(out_dir: str, *, resume: bool) -> None:
   if resume:
     if not (p / "config.json").exists():
       raise FileExistsError(f"--resume: {p} holds no run (no config.json)")
+    if cfg is not None:
+      RunDir.check_stored_config(p / "config.json", cfg, seeds, _floats(reward_factors),
+                                 _floats(env_reward_factors))
   elif p.exists() and any(q.name != LOCK_FILE for q in p.iterdir()):   # our own lock aside
     raise FileExistsError(f"run directory {p} already exists and is not empty; pass --resume "
                           "to continue it, or choose another --out (nothing was overwritten)")
+
+
+def _floats(values: Optional[Sequence[float]]) -> Optional[list[float]]:
+  """Factors as config.json records them (None stays None)."""
+  return None if values is None else [float(f) for f in values]
 
 
 class RunDir:
@@ -173,15 +187,15 @@ class RunDir:
     self.path.mkdir(parents=True, exist_ok=True)
     record = {"config": dataclasses.asdict(cfg), "seeds": seeds}
     if reward_factors is not None:
-      record["reward_factors"] = [float(f) for f in reward_factors]
+      record["reward_factors"] = _floats(reward_factors)
     if env_reward_factors is not None:
-      record["env_reward_factors"] = [float(f) for f in env_reward_factors]
+      record["env_reward_factors"] = _floats(env_reward_factors)
     self.reward_factors = record.get("reward_factors")
     self.env_reward_factors = record.get("env_reward_factors")
     self.runs = seeds * (len(reward_factors) if reward_factors is not None else 1)
     cfg_path = self.path / "config.json"
     if resume:   # train() logs the resume event
-      self._check_stored_config(cfg_path, cfg, seeds, self.reward_factors,
+      self.check_stored_config(cfg_path, cfg, seeds, self.reward_factors,
                                 self.env_reward_factors)
     else:
       record.update(versions=package_versions(RUN_PACKAGES, missing="not installed"),
@@ -205,7 +219,7 @@ class RunDir:
                                    resume="allow")
 
   @staticmethod
-  def _check_stored_config(cfg_path: Path, cfg: Any, seeds: int,
+  def check_stored_config(cfg_path: Path, cfg: Any, seeds: int,
                            reward_factors: Optional[list[float]] = None,
                            env_reward_factors: Optional[list[float]] = None) -> None:
     """The stored config, with defaults for fields added since it was written, must be cfg."""
@@ -348,6 +362,9 @@ class RunDir:
         "train_seconds": float(sum(m["chunk_seconds"] for m in result.metrics)),
         "device": jax.devices()[0].device_kind,
     }
+    if self.reward_factors is not None:   # the per-seed lists above, split by arm
+      summary["arms"] = split_arms(summary, self.reward_factors, self.env_reward_factors,
+                                   cfg["seeds"])
     text = json.dumps(summary, indent=2)
     with self._writes("summary.json", self.path / "summary.json", len(text)):
       fileio.atomic_write(self.path / "summary.json", text)

@@ -316,8 +316,11 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequen
     if jax.process_count() > 1:   # multi-host (swil_jax/sharding.py, docs/multihost.md)
       raise ConfigError(f"a run directory (--out) in a {jax.process_count()}-process run is not "
                         "supported yet: every process would write it; run without --out")
+    # Read-only checks first: a refused trainer leaves an existing directory as it was.
+    runlog.check_run_dir(out_dir, resume=resume, cfg=cfg, seeds=seeds, reward_factors=factors,
+                         env_reward_factors=env_factors)
     lock.acquire(out_dir, resume=resume)   # another live trainer on out_dir: RunDirLocked
-    runlog.check_run_dir(out_dir, resume=resume)
+    runlog.check_run_dir(out_dir, resume=resume)   # again, now that no other trainer can write
   demo_file = read_demos(cfg)   # file errors before the env build (~30 s for MJX on CPU)
   env = rollout.make_env(cfg.env)
   obs_size, action_size = rollout.obs_size(env), rollout.action_size(env)

@@ -224,3 +224,71 @@ def test_env_reward_arm_is_recorded_and_resumes(goal_demos, tmp_path):
     train.train(cfg, out_dir=part, resume=True, seeds=1, reward_factors=(1.0, 0.0))
   resumed = train.train(cfg, out_dir=part, resume=True, **kw)
   assert strip_time(resumed.metrics) == strip_time(full.metrics)
+
+
+def _cli(capsys, *argv) -> tuple[int, str, str]:
+  """The in-process CLI: (exit code, stdout, stderr)."""
+  from swil_jax import cli
+  try:
+    code = cli.main([str(a) for a in argv])
+  except SystemExit as e:
+    code = e.code
+  out, err = capsys.readouterr()
+  return code, out, err
+
+
+def test_controls_flag_runs_the_arms_and_resume_keeps_them(goal_demos, tmp_path, capsys):
+  """`--controls zero,flipped,sac` on the probe env: one program of 4 arms (swil, reward
+  zeroed, sign-flipped, SAC on the env reward), recorded in config.json; summary.json, the
+  printed summary and swil_jax.plot split every per-seed figure by arm; --resume of a cut
+  run continues it with its arms (metrics equal to the uninterrupted run's)."""
+  from swil_jax import plot
+  cfg = tiny(goal_demos, env=GOAL_ENV, total_steps=456, log_every=100, eval_every=100,
+             checkpoint_every=100)
+  cfg_file = tmp_path / "probe.json"
+  cfg_file.write_text(json.dumps(dataclasses.asdict(cfg)))
+  full = tmp_path / "full"
+  code, out, err = _cli(capsys, "--config", cfg_file, "--controls", "zero,flipped,sac",
+                        "--seeds", 2, "--out", full, "--no-progress")
+  assert code == 0, err[-2000:]
+  stored = json.loads((full / "config.json").read_text())
+  assert (stored["seeds"], stored["reward_factors"], stored["env_reward_factors"]) == (
+      2, [1.0, 0.0, -1.0, 0.0], [0.0, 0.0, 0.0, 1.0])
+  summary = json.loads((full / "summary.json").read_text())
+  norm = summary["normalized_return_per_seed"]
+  assert len(norm) == 8
+  assert list(summary["arms"]) == ["swil", "zero", "flipped", "sac"]
+  for a, name in enumerate(summary["arms"]):
+    assert summary["arms"][name]["normalized_return_per_seed"] == norm[2 * a:2 * a + 2]
+  printed = json.loads(out.strip().splitlines()[-1])
+  assert printed["arms"]["sac"]["normalized_return_per_seed"] == norm[6:8]
+  # the plot draws one curve per arm, each of its own two rows of the metrics
+  steps, returns = plot.read_curve(full, normalized=True)
+  curves, labels = plot.split_by_arm([full], [(steps, returns)], plot.run_labels([full]))
+  assert [lab.split(": ")[-1] for lab in labels] == [
+      "SWIL", "reward zeroed", "sign-flipped", "SAC on the env reward"]
+  for a, (_, r) in enumerate(curves):
+    np.testing.assert_array_equal(r, returns[:, 2 * a:2 * a + 2])
+  assert plot.plot_runs([full], tmp_path / "arms.png").stat().st_size > 0
+  # a cut run resumes with its arms; --controls with --resume is refused (stored ones rule)
+  part = tmp_path / "part"
+  factors, env = config.control_arms("zero,flipped,sac")
+  train.train(cfg, seeds=2, reward_factors=factors, env_reward_factors=env,
+              out_dir=str(part), stop_after_chunks=1)
+  code, _, err = _cli(capsys, "--resume", "--out", part, "--controls")
+  assert code == 2 and "drop --controls" in err
+  code, _, err = _cli(capsys, "--resume", "--out", part, "--no-progress")
+  assert code == 0, err[-2000:]
+  lines = lambda d: [json.loads(x) for x in (d / "metrics.jsonl").read_text().splitlines()]
+  assert strip_time(lines(part)) == strip_time(lines(full))
+  assert json.loads((part / "summary.json").read_text())["arms"] == summary["arms"]
+
+
+@pytest.mark.parametrize("spec, message", [
+    ("swil", "unknown arm 'swil'"), ("zero,zeros", "unknown arm 'zeros'"),
+    ("zero,zero", "an arm is named twice"), (",", "unknown arm ','")])
+def test_bad_controls_are_refused_before_anything_runs(spec, message, capsys, tmp_path):
+  code, _, err = _cli(capsys, "--env", "inverted_pendulum", "--controls", spec,
+                      "--out", tmp_path / "never")
+  assert code == 2 and message in err
+  assert not (tmp_path / "never").exists()

@@ -577,7 +577,10 @@ def test_cli_resume_errors(capsys, tmp_path):
 
 
 def _snapshot(d: Path) -> dict:
-  return {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in sorted(d.rglob("*")) if p.is_file()}
+  """Every file's bytes and mtime, and every directory's mtime (d's own included: creating
+  and removing a file inside a directory changes it)."""
+  return {p: (p.read_bytes() if p.is_file() else None, p.stat().st_mtime_ns)
+          for p in [d, *sorted(d.rglob("*"))]}
 
 
 def test_existing_run_dir_is_refused_and_left_untouched(capsys, full_run, tmp_path):
@@ -588,7 +591,7 @@ def test_existing_run_dir_is_refused_and_left_untouched(capsys, full_run, tmp_pa
   with pytest.raises(FileExistsError, match="nothing was overwritten"):
     train.train(config_lib.config_from_dict(json.loads(cfg_file.read_text())), out_dir=str(full))
   assert _snapshot(full) == before and sorted(os.listdir(full)) == sorted(
-      {p.relative_to(full).parts[0] for p in before})
+      {p.relative_to(full).parts[0] for p in before if p != full})
   # A regular file where the run directory should be.
   f = tmp_path / "somefile"
   f.write_text("x")
@@ -598,6 +601,10 @@ def test_existing_run_dir_is_refused_and_left_untouched(capsys, full_run, tmp_pa
   changed = config_lib.config_from_dict(dict(json.loads(cfg_file.read_text()), num_envs=8))
   with pytest.raises(config_lib.ConfigError, match=r"num_envs: stored 4, given 8"):
     train.train(changed, out_dir=str(full), resume=True)
+  assert _snapshot(full) == before
+  with pytest.raises(config_lib.ConfigError, match=r"seeds: stored 1, given 2"):
+    train.train(config_lib.config_from_dict(json.loads(cfg_file.read_text())), seeds=2,
+                out_dir=str(full), resume=True)
   assert _snapshot(full) == before
 
 
