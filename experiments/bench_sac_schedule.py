@@ -34,6 +34,7 @@ import imitation_check
 import jax
 import jax.numpy as jnp
 
+from swil_jax import demos as demos_lib
 from swil_jax import fileio, rollout
 from swil_jax import sac as sac_lib
 from swil_jax.learners import offpolicy
@@ -90,7 +91,7 @@ def main() -> None:
   cfg = imitation_check.check_config(a.env)
   env = rollout.make_env(cfg.env)
   o, act = rollout.obs_size(env), rollout.action_size(env)
-  expert = common.train.load_expert(cfg, o, act).transitions
+  expert = demos_lib.load_expert(cfg, o, act).transitions
   imit = registry.make(cfg.algo, cfg, o, act)
   runs = a.arms * a.seeds
   keys = jnp.concatenate([common.train.seed_keys(0, a.seeds)[0]] * a.arms)

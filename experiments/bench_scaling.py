@@ -163,7 +163,7 @@ def main(args: argparse.Namespace) -> dict:
            if args.algo != "sac" else None)
   cfg = bench_config(args, demos)
   train.validate(cfg)
-  expert = train.load_expert(cfg, obs, act).transitions
+  expert = demos_lib.load_expert(cfg, obs, act).transitions
   imit = registry.make(cfg.algo, cfg, obs, act)
   forced = args.cpu_devices or None
   result = {

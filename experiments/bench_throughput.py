@@ -27,7 +27,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from swil_jax import demos as demos_lib  # noqa: E402
-from swil_jax import rollout, runlog, train  # noqa: E402
+from swil_jax import rollout, runlog  # noqa: E402
 from swil_jax import sharding  # noqa: E402
 from swil_jax.learners import offpolicy  # noqa: E402
 from swil_jax.rewards import registry  # noqa: E402
@@ -56,7 +56,7 @@ def random_demos(directory: str, env_name: str, backend: str, obs: int, act: int
 
 def time_ours(cfg: TrainConfig, env, seeds: int, repeats: int) -> dict:
   obs, act = rollout.obs_size(env), rollout.action_size(env)
-  expert = train.load_expert(cfg, obs, act)
+  expert = demos_lib.load_expert(cfg, obs, act)
   imit = registry.make(cfg.algo, cfg, obs, act)
   pipe = sharding.compile_pipeline(offpolicy.make_train(cfg, env, env, imit))
   t0 = time.time()

@@ -20,6 +20,7 @@ import jax  # noqa: E402
 
 from swil_jax import cli  # noqa: E402
 from swil_jax import rollout  # noqa: E402
+from swil_jax import demos as demos_lib  # noqa: E402
 from swil_jax import train  # noqa: E402
 from swil_jax import config as config_lib  # noqa: E402
 from swil_jax import sharding  # noqa: E402
@@ -32,7 +33,7 @@ def sizes(cfg, seeds: int) -> dict:
   """Bytes of one checkpoint of cfg x seeds: in all, per TrainState field, replay formula."""
   env = rollout.make_env(cfg.env)
   obs, act = rollout.obs_size(env), rollout.action_size(env)
-  expert = train.load_expert(cfg, obs, act)
+  expert = demos_lib.load_expert(cfg, obs, act)
   imit = registry.make(cfg.algo, cfg, obs, act)
   pipe = sharding.compile_pipeline(offpolicy.make_train(cfg, env, env, imit))
   keys, _ = train.seed_keys(cfg.seed, seeds)

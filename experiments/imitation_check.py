@@ -48,6 +48,7 @@ from pathlib import Path
 
 import common
 from swil_jax import config, fileio
+from swil_jax import demos as demos_lib
 import jax
 import numpy as np
 
@@ -659,7 +660,7 @@ def main() -> None:
                         extra={"variant": v, "arm": arm, "budget": budget_tag(a)})
         write_summary(root, cells, a.env, v, a)
         render_table(root, cells, a.env)
-  demo_dir = a.demos or str(common.train.DATA_DIR / a.env)
+  demo_dir = a.demos or str(demos_lib.DATA_DIR / a.env)
   for v in variants if a.behaviour_episodes > 0 else ():
     add_behaviour(cells, a.env, v, budget_tag(a), Path(a.work), demo_dir, a.behaviour_episodes)
   for v in VARIANTS:

@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 
 from swil_jax import config, fileio, rollout
-from swil_jax import demos as demos_lib  # noqa: F401  (train.read_demos uses it)
+from swil_jax import demos as demos_lib
 from swil_jax.learners import offpolicy
 from swil_jax.pipeline import RunInit
 from swil_jax.rewards import registry
@@ -79,7 +79,7 @@ def main() -> None:
   factors = ([1.0, 0.0, -1.0] * a.arms)[: a.arms]
   env = rollout.make_env(cfg.env)
   obs_size, action_size = rollout.obs_size(env), rollout.action_size(env)
-  expert = common.train.load_expert(cfg, obs_size, action_size).transitions
+  expert = demos_lib.load_expert(cfg, obs_size, action_size).transitions
   imit = registry.make(cfg.algo, cfg, obs_size, action_size)
   pipe = offpolicy.make_train(cfg, env, env, imit)
   st = pipe.stages

@@ -21,6 +21,7 @@ import pathlib
 from typing import Any, Mapping, NamedTuple, Optional, Union
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from swil_jax import fileio, replay, types
@@ -642,3 +643,67 @@ def sample_expert(expert: types.Transition, key: jax.Array,
     A `Transition` with leading dim B.
   """
   return replay.sample_uniform(expert, key, batch_size, expert.observation.shape[0])
+
+
+# ----------------------------------------------------------------------------- a run's demos
+
+# Where a run finds `data/<env>/` when its config names no demo directory (SWIL_DATA moves it).
+DATA_DIR = pathlib.Path(os.environ.get("SWIL_DATA",
+                                       pathlib.Path(__file__).resolve().parent.parent / "data"))
+
+
+class ExpertData(NamedTuple):
+  """The demos a run trains on, on the device (`load_expert`)."""
+  transitions: types.Transition  # [N, ...] fixed-size device arrays
+  return_mean: Optional[float]   # expert return from the demo metadata
+  directory: Optional[str]
+
+
+class DemoFile(NamedTuple):
+  """Demos read and selected before any env is built (see `read_demos`)."""
+  demos: Any                     # demos.Demos
+  selected: types.Transition     # host arrays of the selected episodes
+  directory: str
+
+
+def read_demos(cfg: Any) -> Optional[DemoFile]:
+  """Reads, validates and selects the run's demos; needs no env (so it runs first).
+
+  Raises DemoError for a missing directory, missing/corrupt/truncated files, demos of
+  another env, or too few episodes. The obs/action sizes are checked by `load_expert`
+  once the env is built. Returns None for SAC without a demo directory.
+  """
+  directory = cfg.demos or str(DATA_DIR / cfg.env.name)
+  if cfg.algo == "sac" and cfg.demos is None and not os.path.isdir(directory):
+    return None
+  d = load_demos(directory, env_name=cfg.env.name)
+  try:
+    selected = select(d, cfg.num_demos, cfg.subsample, cfg.seed)
+  except DemoError as e:
+    raise DemoError(f"{directory} with num_demos={cfg.num_demos}, "
+                              f"subsample={cfg.subsample}: {e}") from None
+  return DemoFile(d, selected, directory)
+
+
+def load_expert(cfg: Any, obs_size: int, action_size: int, *,
+                demos: Optional[DemoFile] = None) -> ExpertData:
+  """Loads (unless `demos` is given) and validates demos against the env's sizes."""
+  if demos is None:
+    demos = read_demos(cfg)
+  if demos is None:
+    dummy = types.Transition(observation=np.zeros((1, obs_size), np.float32),
+                       action=np.zeros((1, action_size), np.float32),
+                       reward=np.zeros((1,), np.float32),
+                       next_observation=np.zeros((1, obs_size), np.float32),
+                       termination=np.zeros((1,), np.float32),
+                       truncation=np.zeros((1,), np.float32))
+    return ExpertData(dummy, None, None)
+  d = demos.demos
+  npz = os.path.join(demos.directory, DEMOS_FILE)
+  for field, letter, have, want in (("observations", "O", d.observations.shape[1], obs_size),
+                                    ("actions", "A", d.actions.shape[1], action_size)):
+    if have != want:
+      raise DemoError(f"{npz}: field '{field}' has {letter}={have} but the env "
+                                f"{cfg.env.name} ({cfg.env.backend}) has {want}")
+  return ExpertData(jax.tree.map(jnp.asarray, demos.selected), float(d.metadata["return_mean"]),
+                    demos.directory)

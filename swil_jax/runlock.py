@@ -62,6 +62,29 @@ def _read_holder(fd: int) -> tuple[Optional[int], Optional[str]]:
   return None, None
 
 
+def check_unlocked(out_dir: Union[str, os.PathLike]) -> None:
+  """Raises RunDirLocked if a live trainer holds `out_dir`'s lock; creates and writes
+  nothing (the lock file, if any, is opened read-only and probed with a shared lock that
+  is released at once), so a refused trainer leaves the directory as it was."""
+  lock_path = Path(out_dir) / LOCK_FILE
+  try:
+    fd = os.open(lock_path, os.O_RDONLY | os.O_CLOEXEC)
+  except OSError:   # no lock file (or no directory): nobody holds it
+    return
+  try:
+    try:
+      fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except OSError as e:
+      if e.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+        pid, host = _read_holder(fd)
+        raise RunDirLocked(_locked_message(Path(out_dir), pid, host), path=Path(out_dir),
+                           pid=pid, host=host) from None
+      return   # a file system without locks: RunLock.acquire warns about it
+    fcntl.flock(fd, fcntl.LOCK_UN)
+  finally:
+    os.close(fd)
+
+
 class RunLock:
   """Context manager; `acquire(out_dir)` inside it locks, leaving the context releases.
 

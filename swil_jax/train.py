@@ -13,7 +13,6 @@ import numbers
 import os
 import sys
 import time
-from pathlib import Path
 from typing import Any, Callable, NamedTuple, Optional, Sequence
 
 import jax
@@ -30,9 +29,6 @@ from swil_jax.learners import bc, ppo
 from swil_jax.rewards import registry
 from swil_jax.config import ConfigError, TrainConfig
 from swil_jax.pipeline import Pipeline, RunInit, Schedule, TrainState
-from swil_jax.types import Transition
-
-DATA_DIR = Path(os.environ.get("SWIL_DATA", Path(__file__).resolve().parent.parent / "data"))
 
 
 def validate(cfg: TrainConfig, *, seeds: int = 1, devices: Optional[Sequence[Any]] = None,
@@ -159,64 +155,6 @@ def check_memory(cfg: TrainConfig, abstract_state: Any, *, runs: int, num_device
       f"{_size(have)} of {what}; lower --buffer_size (or --seeds / the arms)")
 
 
-# ----------------------------------------------------------------------------- demos
-
-class ExpertData(NamedTuple):
-  transitions: Transition        # [N, ...] fixed-size device arrays
-  return_mean: Optional[float]   # expert return from the demo metadata
-  directory: Optional[str]
-
-
-class DemoFile(NamedTuple):
-  """Demos read and selected before any env is built (see `read_demos`)."""
-  demos: Any                     # demos.Demos
-  selected: Transition           # host arrays of the selected episodes
-  directory: str
-
-
-def read_demos(cfg: TrainConfig) -> Optional[DemoFile]:
-  """Reads, validates and selects the run's demos; needs no env (so it runs first).
-
-  Raises DemoError for a missing directory, missing/corrupt/truncated files, demos of
-  another env, or too few episodes. The obs/action sizes are checked by `load_expert`
-  once the env is built. Returns None for SAC without a demo directory.
-  """
-  directory = cfg.demos or str(DATA_DIR / cfg.env.name)
-  if cfg.algo == "sac" and cfg.demos is None and not os.path.isdir(directory):
-    return None
-  d = demos_lib.load_demos(directory, env_name=cfg.env.name)
-  try:
-    selected = demos_lib.select(d, cfg.num_demos, cfg.subsample, cfg.seed)
-  except demos_lib.DemoError as e:
-    raise demos_lib.DemoError(f"{directory} with num_demos={cfg.num_demos}, "
-                              f"subsample={cfg.subsample}: {e}") from None
-  return DemoFile(d, selected, directory)
-
-
-def load_expert(cfg: TrainConfig, obs_size: int, action_size: int, *,
-                demos: Optional[DemoFile] = None) -> ExpertData:
-  """Loads (unless `demos` is given) and validates demos against the env's sizes."""
-  if demos is None:
-    demos = read_demos(cfg)
-  if demos is None:
-    dummy = Transition(observation=np.zeros((1, obs_size), np.float32),
-                       action=np.zeros((1, action_size), np.float32),
-                       reward=np.zeros((1,), np.float32),
-                       next_observation=np.zeros((1, obs_size), np.float32),
-                       termination=np.zeros((1,), np.float32),
-                       truncation=np.zeros((1,), np.float32))
-    return ExpertData(dummy, None, None)
-  d = demos.demos
-  npz = os.path.join(demos.directory, demos_lib.DEMOS_FILE)
-  for field, letter, have, want in (("observations", "O", d.observations.shape[1], obs_size),
-                                    ("actions", "A", d.actions.shape[1], action_size)):
-    if have != want:
-      raise demos_lib.DemoError(f"{npz}: field '{field}' has {letter}={have} but the env "
-                                f"{cfg.env.name} ({cfg.env.backend}) has {want}")
-  return ExpertData(jax.tree.map(jnp.asarray, demos.selected), float(d.metadata["return_mean"]),
-                    demos.directory)
-
-
 # ----------------------------------------------------------------------------- train()
 
 class TrainResult(NamedTuple):
@@ -306,6 +244,9 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequen
                 progress: bool, stop_after_chunks: Optional[int], wandb: bool,
                 devices: Optional[Sequence[Any]], stop: preempt.StopOnSignal,
                 lock: runlock.RunLock) -> TrainResult:
+  """train()'s steps, in order: every check that needs no build (config, factors, run
+  directory, demos: `_claim_run_dir`), the program (`_build`), the memory check, the state
+  (`_restore_or_init`), the compiled chunk, the chunks (`_run_chunks`), the result."""
   from swil_jax import runlog   # orbax: imported when a run starts, not for --help
   layout = validate(cfg, seeds=seeds, devices=devices, verbose=True,   # device layout
                     reward_factors=reward_factors, env_reward_factors=env_reward_factors)
@@ -313,18 +254,90 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequen
   env_factors = check_env_reward_factors(cfg, factors, env_reward_factors)
   runs = seeds * (len(factors) if factors is not None else 1)
   if out_dir:
-    if jax.process_count() > 1:   # multi-host (swil_jax/sharding.py, docs/multihost.md)
-      raise ConfigError(f"a run directory (--out) in a {jax.process_count()}-process run is not "
-                        "supported yet: every process would write it; run without --out")
-    # Read-only checks first: a refused trainer leaves an existing directory as it was.
-    runlog.check_run_dir(out_dir, resume=resume, cfg=cfg, seeds=seeds, reward_factors=factors,
-                         env_reward_factors=env_factors)
-    lock.acquire(out_dir, resume=resume)   # another live trainer on out_dir: RunDirLocked
-    runlog.check_run_dir(out_dir, resume=resume)   # again, now that no other trainer can write
-  demo_file = read_demos(cfg)   # file errors before the env build (~30 s for MJX on CPU)
+    _claim_run_dir(out_dir, cfg, seeds=seeds, factors=factors, env_factors=env_factors,
+                   resume=resume, lock=lock)
+  prog = _build(cfg, layout, seeds=seeds, factors=factors, env_factors=env_factors)
+  # An abstract state (eval_shape: traced, not compiled): the memory check and the
+  # restore template.
+  abstract = jax.eval_shape(prog.pipe.init, prog.init_arg, prog.experts)
+  check_memory(cfg, abstract, runs=runs, num_devices=prog.layout.num_devices,
+               device=jax.devices()[0])
+  run = (runlog.RunDir(out_dir, cfg=cfg, seeds=seeds, resume=resume, wandb=wandb, checked=True,
+                       reward_factors=factors, env_reward_factors=env_factors)
+         if out_dir else None)
+  t0 = time.time()
+  state, start_chunk, lines = _restore_or_init(prog, run, abstract, resume=resume)
+  if run is not None:   # for the disk-full messages
+    run.state_bytes = runlog.state_bytes(state)
+  init_time = time.time() - t0
+  t0 = time.time()
+  chunk_fn = prog.pipe.chunk.lower(state, prog.experts).compile()
+  compile_time = time.time() - t0
+
+  state, returns, done = _run_chunks(prog, chunk_fn, state, lines, run, runs=runs,
+                                     start_chunk=start_chunk, stop=stop,
+                                     stop_after_chunks=stop_after_chunks, progress=progress)
+  sched = prog.pipe.schedule
+  if stop.requested and done < sched.num_chunks:
+    _stop_at_boundary(stop, run, state, done, sched)   # raises TrainingStopped
+  if returns is None and start_chunk >= sched.num_chunks:
+    # Resumed a finished run (e.g. killed while saving the policy): redo its final eval.
+    returns = _evaluate(prog, state, sched.num_chunks)
+
+  sac_state = state.sac
+  policy_params = sharding.host_view({"policy": sac_state.policy_params,
+                                       "normalizer": sac_state.normalizer})
+  expert = prog.expert
+  norm = (returns.mean(axis=1) / expert.return_mean
+          if returns is not None and expert.return_mean else None)
+  result = TrainResult(state=state, policy_params=policy_params, metrics=lines,
+                       eval_returns=returns, normalized_return=norm, schedule=sched)
+  if run is not None and (stop_after_chunks is None or stop_after_chunks >= sched.num_chunks):
+    run.finish(result, init_time=init_time, compile_time=compile_time, expert=expert,
+               obs_size=prog.obs_size, action_size=prog.action_size)
+  return result
+
+
+def _claim_run_dir(out_dir: str, cfg: TrainConfig, *, seeds: int,
+                   factors: Optional[tuple[float, ...]],
+                   env_factors: Optional[tuple[float, ...]], resume: bool,
+                   lock: runlock.RunLock) -> None:
+  """Checks `out_dir` (read-only: a refused trainer leaves an existing directory as it
+  was; another live trainer on it: RunDirLocked), then locks it for this process, then
+  checks it again now that no other trainer can write it."""
+  from swil_jax import runlog
+  if jax.process_count() > 1:   # multi-host (swil_jax/sharding.py, docs/multihost.md)
+    raise ConfigError(f"a run directory (--out) in a {jax.process_count()}-process run is not "
+                      "supported yet: every process would write it; run without --out")
+  runlock.check_unlocked(out_dir)   # a live trainer on it: RunDirLocked
+  runlog.check_run_dir(out_dir, resume=resume, cfg=cfg, seeds=seeds, reward_factors=factors,
+                       env_reward_factors=env_factors)
+  lock.acquire(out_dir, resume=resume)
+  runlog.check_run_dir(out_dir, resume=resume)
+
+
+class _Program(NamedTuple):
+  """What `_build` makes: the run's pipeline on its devices and its inputs."""
+  layout: sharding.Layout
+  pipe: Pipeline
+  expert: demos_lib.ExpertData
+  experts: Any        # expert.transitions, placed by the layout
+  init_arg: Any       # pipe.init's first argument: train keys [R], or a RunInit of arms
+  eval_keys: jax.Array   # [R] evaluation keys (runs R = arms x seeds)
+  obs_size: int
+  action_size: int
+
+
+def _build(cfg: TrainConfig, layout: sharding.Layout, *, seeds: int,
+           factors: Optional[tuple[float, ...]],
+           env_factors: Optional[tuple[float, ...]]) -> _Program:
+  """Reads the demos (their errors come before the env build, ~30 s for MJX on CPU), builds
+  the env, the reward and the learner's pipeline, and the per-run keys (run a * seeds + j:
+  seed j's keys with arm a's factors)."""
+  demo_file = demos_lib.read_demos(cfg)
   env = rollout.make_env(cfg.env)
   obs_size, action_size = rollout.obs_size(env), rollout.action_size(env)
-  expert = load_expert(cfg, obs_size, action_size, demos=demo_file)
+  expert = demos_lib.load_expert(cfg, obs_size, action_size, demos=demo_file)
   imit = registry.make(cfg.algo, cfg, obs_size, action_size)
   learner = config_lib.ALGORITHM_TABLE[cfg.algo].learner
   if learner in OWN_LEARNERS:  # own learners (PPO, BC): same Pipeline shape, one device
@@ -332,33 +345,29 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequen
     pipe = layout.pipeline(cfg, env, env, imit, build=OWN_LEARNERS[learner])
   else:
     pipe = layout.pipeline(cfg, env, env, imit)
-  experts = layout.replicate(expert.transitions)
-  sched = pipe.schedule
   train_keys, eval_keys = seed_keys(cfg.seed, seeds)
   init_arg: Any = train_keys
-  if factors is not None:   # run a * seeds + j: seed j's keys, factor a
+  if factors is not None:
     train_keys, eval_keys = (jnp.concatenate([k] * len(factors)) for k in (train_keys, eval_keys))
     init_arg = RunInit(train_keys, jnp.repeat(jnp.asarray(factors), seeds),
                        jnp.repeat(jnp.asarray(env_factors or (0.0,) * len(factors)), seeds))
+  return _Program(layout, pipe, expert, layout.replicate(expert.transitions), init_arg,
+                  eval_keys, obs_size, action_size)
 
-  # An abstract state (eval_shape: traced, not compiled): the memory check and the
-  # restore template.
-  abstract = jax.eval_shape(pipe.init, init_arg, experts)
-  check_memory(cfg, abstract, runs=runs, num_devices=layout.num_devices,
-               device=jax.devices()[0])
-  run = (runlog.RunDir(out_dir, cfg=cfg, seeds=seeds, resume=resume, wandb=wandb, checked=True,
-                       reward_factors=factors, env_reward_factors=env_factors)
-         if out_dir else None)
-  t0 = time.time()
+
+def _restore_or_init(prog: _Program, run: Any, abstract: Any, *, resume: bool
+                     ) -> tuple[TrainState, int, list[dict]]:
+  """(state, chunks already done, their metrics lines): the newest readable checkpoint of
+  a resumed run (restoring runs no init program; killed before the first checkpoint: start
+  over), else `pipe.init`."""
   state, start_chunk, lines = None, 0, []
   if run is not None and resume:
-    # restoring runs no init program
     restored = run.checkpointer.restore_latest(abstract)
-    if restored is None:   # killed before the first checkpoint: start over
+    if restored is None:
       lines = run.truncate_metrics(0)
     else:
       _, state, meta = restored
-      state = layout.place_state(state)
+      state = prog.layout.place_state(state)
       start_chunk = int(meta["chunk"])
       lines = run.truncate_metrics(int(meta["env_steps"]))
       if [m.get("chunk") for m in lines] != list(range(1, start_chunk + 1)):
@@ -368,18 +377,47 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequen
     run.log_event({"resumed": True, "resumed_from_chunk": start_chunk,
                    "env_steps": int(meta["env_steps"]) if restored else 0})
   if state is None:
-    state = pipe.init(init_arg, experts)
+    state = prog.pipe.init(prog.init_arg, prog.experts)
   jax.block_until_ready(state)
-  if run is not None:   # for the disk-full messages
-    run.state_bytes = runlog.state_bytes(state)
-  init_time = time.time() - t0
-  t0 = time.time()
-  chunk_fn = pipe.chunk.lower(state, experts).compile()
-  compile_time = time.time() - t0
+  return state, start_chunk, lines
 
+
+def _evaluate(prog: _Program, state: TrainState, chunk: int) -> np.ndarray:
+  """Eval returns [R, episodes] after `chunk` chunks (each run's eval key folded with it)."""
+  keys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(prog.eval_keys, chunk)
+  return np.asarray(jax.device_get(prog.pipe.evaluate(state, keys)))
+
+
+def _nonfinite(m: dict, returns: Optional[np.ndarray], runs: int) -> tuple[list[str], set[int]]:
+  """(the non-finite quantities, the run indices that have them) of a chunk's metrics and
+  eval returns; `nonfinite_params` counts the params that are."""
+  bad, bad_runs = [], set()
+  for k, v in m.items():
+    v = np.asarray(v).reshape(runs, -1)
+    flags = (v > 0) if k == "nonfinite_params" else ~np.isfinite(v)
+    if np.any(flags):
+      bad.append("params" if k == "nonfinite_params" else k)
+      bad_runs.update(np.nonzero(flags.any(axis=1))[0].tolist())
+  if returns is not None and not np.all(np.isfinite(returns)):
+    bad.append("eval_return")
+    bad_runs.update(np.nonzero(~np.isfinite(returns).all(axis=1))[0].tolist())
+  return bad, bad_runs
+
+
+def _run_chunks(prog: _Program, chunk_fn: Any, state: TrainState, lines: list[dict], run: Any,
+                *, runs: int, start_chunk: int, stop: preempt.StopOnSignal,
+                stop_after_chunks: Optional[int], progress: bool
+                ) -> tuple[TrainState, Optional[np.ndarray], int]:
+  """The host loop: one compiled chunk after another until the schedule's end, a stop
+  signal or `stop_after_chunks`; after each, its metrics line (means and `_per_seed`
+  lists), the evaluation every eval_every_chunks and at the end, the divergence check
+  (TrainingDiverged, nothing logged for the bad chunk), the line appended to `lines` and
+  metrics.jsonl, and the checkpoint. Returns (state, last eval returns or None, chunks
+  done)."""
+  from swil_jax import runlog
+  sched, expert = prog.pipe.schedule, prog.expert
   bar = runlog.Progress(sched.total_env_steps, enabled=progress)
-  last_eval = None
-  returns = None
+  last_eval, returns = None, None
   done = start_chunk   # chunks finished: the state's chunk boundary
   for c in range(start_chunk, sched.num_chunks):
     if stop_after_chunks is not None and c >= stop_after_chunks:
@@ -387,7 +425,7 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequen
     if stop.requested:   # a SIGTERM/SIGINT came during the previous chunk (or before)
       break
     t_chunk = time.time()
-    state, m = chunk_fn(state, experts)
+    state, m = chunk_fn(state, prog.experts)
     m = jax.device_get(m)
     elapsed = time.time() - t_chunk
     env_steps = int(np.asarray(sharding.to_host(state.env_steps)).reshape(-1)[0])
@@ -398,33 +436,24 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequen
       v = np.asarray(v, np.float64)
       line[k] = float(np.mean(v))
       line[k + "_per_seed"] = v.tolist()
-    bad, bad_seeds = [], set()
-    for k, v in m.items():
-      v = np.asarray(v).reshape(runs, -1)
-      flags = (v > 0) if k == "nonfinite_params" else ~np.isfinite(v)
-      if np.any(flags):
-        bad.append("params" if k == "nonfinite_params" else k)
-        bad_seeds.update(np.nonzero(flags.any(axis=1))[0].tolist())
     final = c + 1 == sched.num_chunks
+    evaluated = None
     if (c + 1) % sched.eval_every_chunks == 0 or final:
-      keys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(eval_keys, c + 1)
-      returns = np.asarray(jax.device_get(pipe.evaluate(state, keys)))
+      returns = evaluated = _evaluate(prog, state, c + 1)
       line["eval_return_mean"] = float(returns.mean())
       line["eval_return_per_seed"] = returns.mean(axis=1).tolist()
       line["eval_return_std_per_seed"] = returns.std(axis=1).tolist()
-      if not np.all(np.isfinite(returns)):
-        bad.append("eval_return")
-        bad_seeds.update(np.nonzero(~np.isfinite(returns).all(axis=1))[0].tolist())
       if expert.return_mean:
         norm = returns.mean(axis=1) / expert.return_mean
         line["normalized_return_per_seed"] = norm.tolist()
         line["normalized_return_mean"] = float(norm.mean())
       last_eval = line["eval_return_mean"]
+    bad, bad_runs = _nonfinite(m, evaluated, runs)
     if bad:
       kept = run.checkpointer.steps() if run is not None else []
       msg = (f"training diverged at env step {env_steps} (chunk {c + 1}, env steps "
              f"{env_steps - sched.chunk_env_steps}-{env_steps}): non-finite {', '.join(bad)} "
-             f"in seed index {', '.join(map(str, sorted(bad_seeds)))}; nothing was logged or "
+             f"in seed index {', '.join(map(str, sorted(bad_runs)))}; nothing was logged or "
              "checkpointed for this chunk; last good checkpoint: "
              + (f"chunk {kept[-1]} ({run.checkpointer.directory}/{kept[-1]})" if kept else
                 "none" if run is not None else "none (no run directory)"))
@@ -439,24 +468,7 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequen
     done = c + 1
     bar.update(env_steps, line["steps_per_sec"], last_eval)
   bar.close()
-  if stop.requested and done < sched.num_chunks:
-    _stop_at_boundary(stop, run, state, done, sched)   # raises TrainingStopped
-  if returns is None and start_chunk >= sched.num_chunks:
-    # Resumed a finished run (e.g. killed while saving the policy): redo its final eval.
-    keys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(eval_keys, sched.num_chunks)
-    returns = np.asarray(jax.device_get(pipe.evaluate(state, keys)))
-
-  sac_state = state.sac
-  policy_params = sharding.host_view({"policy": sac_state.policy_params,
-                                       "normalizer": sac_state.normalizer})
-  norm = (returns.mean(axis=1) / expert.return_mean
-          if returns is not None and expert.return_mean else None)
-  result = TrainResult(state=state, policy_params=policy_params, metrics=lines,
-                       eval_returns=returns, normalized_return=norm, schedule=sched)
-  if run is not None and (stop_after_chunks is None or stop_after_chunks >= sched.num_chunks):
-    run.finish(result, init_time=init_time, compile_time=compile_time, expert=expert, obs_size=obs_size,
-               action_size=action_size)
-  return result
+  return state, returns, done
 
 
 def _stop_at_boundary(stop: preempt.StopOnSignal, run: Any, state: TrainState, done: int,

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import PENDULUM_EPISODE, rollout_scripted
-from swil_jax import rollout, train
+from swil_jax import rollout
 from swil_jax import sharding
 from swil_jax.learners import bc
 from swil_jax.rewards import registry
@@ -107,7 +107,7 @@ def test_bc_pipeline_reaches_the_demo_return(pendulum_demos_16):
                     algo="bc", demos=pendulum_demos_16, num_demos=16, eval_episodes=8,
                     eval_every=10_000)
   env = rollout.make_env(cfg.env)
-  expert = train.load_expert(cfg, rollout.obs_size(env), rollout.action_size(env))
+  expert = demos_lib.load_expert(cfg, rollout.obs_size(env), rollout.action_size(env))
   assert expert.return_mean == PENDULUM_EPISODE
   imit = registry.make("bc", cfg, rollout.obs_size(env), rollout.action_size(env))
   pipe = sharding.compile_pipeline(bc.make_pipeline(

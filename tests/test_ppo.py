@@ -7,7 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from swil_jax import rollout, train
+from swil_jax import rollout
+from swil_jax import demos as demos_lib
 from swil_jax import sharding
 from swil_jax.learners import ppo
 from swil_jax.rewards import registry
@@ -111,7 +112,7 @@ def _run(cfg, ppo_cfg, demos, seeds=1, evaluate=True):
   env = rollout.make_env(cfg.env)
   o, a = rollout.obs_size(env), rollout.action_size(env)
   cfg = dataclasses.replace(cfg, demos=demos)
-  expert = train.load_expert(cfg, o, a)
+  expert = demos_lib.load_expert(cfg, o, a)
   imit = registry.make(cfg.algo, cfg, o, a)
   pipe = sharding.compile_pipeline(ppo.make_pipeline(cfg, env, env, imit, ppo_cfg=ppo_cfg))
   keys = jax.random.split(jax.random.key(0), seeds)

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from swil_jax import rollout, train
+from swil_jax import demos as demos_lib
 from swil_jax import pipeline, sharding
 from swil_jax.learners import offpolicy
 from swil_jax.rewards import registry
@@ -60,7 +61,7 @@ def test_compiled_pipeline_reuses_its_programs_for_same_shaped_inputs(counted_ma
   env = rollout.make_env(TINY.env)
   o, a = rollout.obs_size(env), rollout.action_size(env)
   imit = registry.make(TINY.algo, TINY, o, a)
-  expert = train.load_expert(TINY, o, a).transitions
+  expert = demos_lib.load_expert(TINY, o, a).transitions
   pipe = sharding.compile_pipeline(offpolicy.make_train(TINY, env, env, imit))
   keys, eval_keys = train.seed_keys(0, 2)
   state = pipe.init(keys, expert)
