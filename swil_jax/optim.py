@@ -1,4 +1,4 @@
-"""One gradient step, shared by every learner and discriminator (issue 15).
+"""One gradient step, shared by every learner and discriminator.
 
 `gradient_step` is grad -> (optional reduction, e.g. a pmean over devices) ->
 optimizer.update -> apply, the block that sac.py, rewards/projection.py,

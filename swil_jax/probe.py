@@ -8,7 +8,7 @@ point stays to TARGET, which only the demonstrations show: the scripted expert
 walk, a constant action parks the point at a rail end (reward ~0 there), a
 sign-flipped imitation reward drives away from the demos, so a learning check on this
 env fails under both controls, unlike inverted_pendulum, which the entropy bonus alone
-balances (issue 13).
+balances.
 
 Observation [x] (O = 1), action [a] (A = 1). Pure jax.numpy: ~10^6 steps/s on a CPU.
 """

@@ -1,4 +1,4 @@
-"""Known-harmless third-party noise, filtered when `swil_jax` is imported (issue 15, item 4).
+"""Known-harmless third-party noise, filtered when `swil_jax` is imported.
 
 Exactly two things, each matched by its text and its source:
 
