@@ -23,6 +23,7 @@ from swil_jax import rollout  # noqa: E402
 from swil_jax import demos as demos_lib  # noqa: E402
 from swil_jax import train  # noqa: E402
 from swil_jax import config as config_lib  # noqa: E402
+from swil_jax import presets  # noqa: E402
 from swil_jax import sharding  # noqa: E402
 from swil_jax.learners import offpolicy  # noqa: E402
 from swil_jax.rewards import registry  # noqa: E402
@@ -51,9 +52,9 @@ def main() -> None:
   p.add_argument("--seeds", default="1", help="comma-separated seed counts")
   p.add_argument("--set", nargs="*", default=[], help="config overrides key=value (JSON value)")
   a = p.parse_args()
-  merged = config_lib.PRESETS.get(a.env, {"env": {"name": a.env}})
+  merged = presets.PRESETS.get(a.env, {"env": {"name": a.env}})
   if a.preset:
-    merged = config_lib.merge(merged, config_lib.PRESETS[a.preset])
+    merged = config_lib.merge(merged, presets.PRESETS[a.preset])
   flat = {}
   for kv in a.set:
     k, v = kv.split("=", 1)

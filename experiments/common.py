@@ -28,6 +28,7 @@ import numpy as np  # noqa: E402
 
 from swil_jax import fileio, train  # noqa: E402
 from swil_jax import config as config_lib  # noqa: E402
+from swil_jax import presets  # noqa: E402
 from swil_jax.config import TrainConfig  # noqa: E402
 
 # The paper's Table 1 (1 demonstration, normalized by the expert), REFERENCES.md.
@@ -53,9 +54,9 @@ def provenance() -> dict:
 
 def base_config(env: str, *, preset: Optional[str] = None, **overrides: Any) -> TrainConfig:
   """The env preset of the CLI (+ a named preset), then keyword overrides (nested dicts)."""
-  merged = config_lib.PRESETS.get(env, {"env": {"name": env}})
+  merged = presets.PRESETS.get(env, {"env": {"name": env}})
   if preset:
-    merged = config_lib.merge(merged, config_lib.PRESETS[preset])
+    merged = config_lib.merge(merged, presets.PRESETS[preset])
   return config_lib.config_from_dict(config_lib.merge(merged, overrides))
 
 
@@ -125,7 +126,7 @@ def add_cell_flags(p: argparse.ArgumentParser, *, results: str, work: str) -> No
   p.add_argument("--seeds", type=int, default=5)
   p.add_argument("--steps", type=int, default=1_000_000)
   p.add_argument("--preset", default=None,
-                 help="extra named preset of swil_jax.train.PRESETS, e.g. fast (GPU) or cpu")
+                 help="extra named preset of swil_jax.presets.PRESETS, e.g. fast (GPU) or cpu")
   p.add_argument("--results", default=results)
   p.add_argument("--work", default=work)
   p.add_argument("--max-seconds", type=float, default=None,

@@ -47,12 +47,12 @@ import time
 from pathlib import Path
 
 import common
-from swil_jax import config, fileio
+from swil_jax import config, fileio, presets
 from swil_jax import demos as demos_lib
 import jax
 import numpy as np
 
-# One factor at a time from the authors' pipeline (config.PRESETS["authors"]).
+# One factor at a time from the authors' pipeline (presets.PRESETS["authors"]).
 VARIANTS = {
     "authors": {},
     "authors-relabel": {"reward": {"relabel": True}},
@@ -95,14 +95,14 @@ VARIANTS = {
                                          "atom_weight": "unit"}},
     # References, not SWIL (only the "swil" arm means anything for them): SAC on the
     # ground-truth env reward (what this budget allows at best), and the DAC baseline.
-    # Both pin the max-sw preset (config.PRESETS["max-sw"]), the settings their cells were
+    # Both pin the max-sw preset (presets.PRESETS["max-sw"]), the settings their cells were
     # run with: sac-env-reward then sets the authors' SAC, dac keeps alpha lr 3e-4 and no
     # policy delay; the SWIL fields are pinned too, so the stored configs stay equal
     # (neither reads them).
-    "sac-env-reward": config.merge({"_from": "cpu", **config.PRESETS["max-sw"]},
+    "sac-env-reward": config.merge({"_from": "cpu", **presets.PRESETS["max-sw"]},
                                    {"algo": "sac", "sac": {"alpha_lr": None,
                                                            "policy_delay": 2}}),
-    "dac": {"_from": "cpu", **config.PRESETS["max-sw"], "algo": "dac"},
+    "dac": {"_from": "cpu", **presets.PRESETS["max-sw"], "algo": "dac"},
     # The paper's baselines at the check's budget with this project's defaults (their own
     # discriminators and rewards, swil_jax/rewards/baselines.py; BC: 10k gradient steps on
     # the demo, no env steps but its evaluations). Only the "swil" arm (the algorithm as
@@ -111,9 +111,9 @@ VARIANTS = {
        for algo in ("bc", "gail", "gail-sn", "dac", "airl", "pwil")},
     # The max-sw preset (max-SW loss, 10 unbounded slices, nearest rule, unit weights,
     # standardized, relabelled per batch, alpha lr 3e-4, no policy delay): the cpu preset +
-    # config.PRESETS["max-sw"]; it differs from the defaults (authors-unit-weight) in all
+    # presets.PRESETS["max-sw"]; it differs from the defaults (authors-unit-weight) in all
     # of these.
-    "max-sw": {"_from": "cpu", **config.PRESETS["max-sw"]},
+    "max-sw": {"_from": "cpu", **presets.PRESETS["max-sw"]},
 }
 # The same single factors changed from authors-unit-weight (the closest to passing), as
 # "unit-<factor>": the ablation around the configuration that imitates.
@@ -165,7 +165,7 @@ ENV_STEPS = {"hopper": 300_000, "walker2d": 300_000, "halfcheetah": 80_000}
 CHECK_UTD, CHECK_HIDDEN = 1.0, 64
 # The cpu preset's budget (its UTD 0.25, the config's 256 x 256 SAC nets, 150k steps): its
 # cells carry no budget tag.
-CPU_PRESET_UTD = config.PRESETS["cpu"]["utd_ratio"]
+CPU_PRESET_UTD = presets.PRESETS["cpu"]["utd_ratio"]
 CPU_PRESET_HIDDEN = config.SACConfig().q_hidden[0]
 CPU_PRESET_STEPS = 150_000
 CHECK_TAG = f"_utd{CHECK_UTD:g}-{DEFAULT_STEPS // 1000}k-h{CHECK_HIDDEN}"
@@ -180,12 +180,12 @@ def variant_config(env: str, variant: str, arm: str, a: argparse.Namespace):
   budget = {k: v for k, v in (("utd_ratio", a.utd), ("num_envs", a.num_envs)) if v is not None}
   if a.hidden is not None:   # SAC's policy and Q nets, [H, H]
     budget["sac"] = {"policy_hidden": [a.hidden] * 2, "q_hidden": [a.hidden] * 2}
-  merged = config.PRESETS["cpu"]
+  merged = presets.PRESETS["cpu"]
   if over.get("_from") == "cpu":   # a reference, a baseline or max-sw: cpu preset + over
     merged = config.merge(merged, {k: v for k, v in over.items() if k != "_from"})
   else:   # the authors' pipeline (+ one change) at the cpu sizes, UTD 0.25
-    merged = config.merge(config.merge(config.PRESETS["authors"], over),
-                                 config.PRESETS["cpu"])
+    merged = config.merge(config.merge(presets.PRESETS["authors"], over),
+                                 presets.PRESETS["cpu"])
   cfg = config.config_from_dict(config.merge(merged, {**base, **budget}))
   # the whole SWIL reward (offset included) is multiplied by the arm's factor
   return config.with_reward_factor(cfg, arm_factor(arm))

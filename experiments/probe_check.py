@@ -22,13 +22,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from swil_jax import config, fileio, probe, train  # noqa: E402
+from swil_jax import config, fileio, presets, probe, train  # noqa: E402
 from common import provenance  # noqa: E402
 
 CHECK = 0.45          # tests/test_learning_check.py: CHECK
 SWIL_CHECK = 0.70     # tests/test_learning_check.py: SWIL_CHECK
 # arm: (config builder, algo, reward factor). The first four: `probe.check_config` (2256
-# steps) with the max-sw preset's SWIL settings (config.PRESETS["max-sw"], as in
+# steps) with the max-sw preset's SWIL settings (presets.PRESETS["max-sw"], as in
 # tests/test_learning_check.py and the committed JSON); the last three: SWIL's own check,
 # `probe.swil_check_config`.
 ARMS = {"sac": ("check", "sac", 1.0), "swil": ("check", "swil", 1.0),
@@ -37,7 +37,7 @@ ARMS = {"sac": ("check", "sac", 1.0), "swil": ("check", "swil", 1.0),
         "potential-flipped": ("swil_check", "swil", -1.0)}
 THRESHOLD = {"check": CHECK, "swil_check": SWIL_CHECK}
 def _check_config_max_sw(demos: str):
-  return config.config_from_dict(config.PRESETS["max-sw"], base=probe.check_config(demos))
+  return config.config_from_dict(presets.PRESETS["max-sw"], base=probe.check_config(demos))
 
 
 BUILD = {"check": _check_config_max_sw, "swil_check": probe.swil_check_config}

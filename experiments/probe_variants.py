@@ -4,7 +4,7 @@ docs/swil_pipeline.md), printed and written to JSON.
   python experiments/probe_variants.py potential,transport,replacement,potential-sa
   python experiments/probe_variants.py potential --arms 1,0,-1 --steps 9000
 
-Each variant is the `probe` preset (swil_jax/config.py) with one change; an arm multiplies
+Each variant is the `probe` preset (swil_jax/presets.py) with one change; an arm multiplies
 the whole SWIL reward (scale and offset). 2 seeds vmapped; prints the final normalized
 return per seed and the wall time, and writes them to
 experiments/results/probe_variants_point_goal_<platform>.json.
@@ -20,7 +20,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from common import provenance  # noqa: E402
-from swil_jax import config, fileio, probe, train  # noqa: E402
+from swil_jax import config, fileio, presets, probe, train  # noqa: E402
 
 VARIANTS = {
     "potential": {},                                          # the preset itself
@@ -47,7 +47,7 @@ def main() -> None:
       over = config.merge(VARIANTS[name], {"demos": demos, "checkpoint_every": 0})
       if a.steps:
         over["total_steps"] = a.steps
-      cfg = config.config_from_dict(config.merge(config.PRESETS["probe"], over))
+      cfg = config.config_from_dict(config.merge(presets.PRESETS["probe"], over))
       cfg = config.with_reward_factor(cfg, m)
       t0 = time.time()
       r = train.train(cfg, seeds=2)

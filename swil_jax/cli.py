@@ -1,7 +1,7 @@
 """The command line: `python -m swil_jax.train` (or `python -m swil_jax.cli`).
 
 `build_parser` makes one flag per config field (`--section.field VALUE`, documented by
-`config.flag_docs`, the fields' metadata) plus the run flags (--seeds, --out, --resume,
+`configdocs.flag_docs`, the fields' metadata) plus the run flags (--seeds, --out, --resume,
 ...); `config_from_args` merges defaults < env preset < --preset < --config < flags;
 `main` turns every config, demo and checkpoint error into one line `error: ...` (exit 2)
 and calls `train.train` (exit codes: docs/cluster.md). docs/architecture.md, "The CLI".
@@ -14,11 +14,13 @@ from pathlib import Path
 from typing import Any, Optional, Sequence
 
 from swil_jax import config as config_lib
+from swil_jax import configdocs
 from swil_jax import preempt
 from swil_jax import sharding
 from swil_jax import train as train_lib
-from swil_jax.config import PRESETS, ConfigError, TrainConfig, config_from_dict
+from swil_jax.config import ConfigError, TrainConfig, config_from_dict
 from swil_jax.config import merge as _merge
+from swil_jax.presets import PRESETS
 
 
 class _HelpFormatter(argparse.HelpFormatter):
@@ -38,7 +40,7 @@ class _Parser(argparse.ArgumentParser):
     self.exit(2, f"error: {message} (see {self.prog} --help)\n")
 
 
-def flag_metavar(doc: config_lib.FlagDoc) -> str:
+def flag_metavar(doc: configdocs.FlagDoc) -> str:
   """The allowed values of a config flag, as `--help` shows them after its name."""
   if doc.choices is not None:
     return "{" + ",".join(map(str, doc.choices)) + "}"
@@ -48,12 +50,12 @@ def flag_metavar(doc: config_lib.FlagDoc) -> str:
 
 
 def _add_flags(parser: argparse.ArgumentParser) -> None:
-  """One flag per config field (`--section.field`), documented by config.flag_docs (the
+  """One flag per config field (`--section.field`), documented by configdocs.flag_docs (the
   fields' metadata); a flag is in the namespace only when given (presets stay underneath)."""
   groups: dict[str, Any] = {}
   default = TrainConfig()
   sections = {f.name: type(getattr(default, f.name)) for f in dataclasses.fields(default)}
-  for doc in config_lib.flag_docs():
+  for doc in configdocs.flag_docs():
     section = doc.name.split(".")[0] if "." in doc.name else ""
     if section not in groups:
       cls = sections.get(section, TrainConfig)
@@ -61,7 +63,8 @@ def _add_flags(parser: argparse.ArgumentParser) -> None:
       groups[section] = parser.add_argument_group(
           title, (cls.__doc__ or "").strip().split("\n")[0])
     # argparse %-formats help strings ("seeds % devices").
-    text = f"{doc.help} (default {doc.default})".replace("%", "%%")
+    bounds = f"; {doc.bounds}" if doc.bounds else ""
+    text = f"{doc.help} (default {doc.default}{bounds})".replace("%", "%%")
     groups[section].add_argument("--" + doc.name, dest=doc.name, default=argparse.SUPPRESS,
                                  metavar=flag_metavar(doc), help=text)
 
@@ -86,12 +89,12 @@ def build_parser() -> argparse.ArgumentParser:
                   "Precedence: defaults < env preset (--env) < --preset < --config < flags; "
                   "the defaults shown are the dataclasses' (swil_jax/config.py), which the "
                   "env preset and --preset change in part.")
-  for doc in config_lib.flag_docs():   # short flags: --env, --backend
+  for doc in configdocs.flag_docs():   # short flags: --env, --backend
     if doc.alias:
       p.add_argument("--" + doc.alias, dest=doc.name, default=argparse.SUPPRESS,
                      metavar=flag_metavar(doc), help=f"same as --{doc.name} (default {doc.default})")
   p.add_argument("--preset", default=None, metavar="{" + ",".join(PRESETS) + "}",
-                 help="named overrides applied after the env preset (swil_jax/config.py: "
+                 help="named overrides applied after the env preset (swil_jax/presets.py: "
                       "PRESETS)")
   p.add_argument("--seeds", type=int, default=1, metavar="N",
                  help="number of seeds vmapped in one program")

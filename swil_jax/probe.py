@@ -86,12 +86,12 @@ def check_config(demos: str, **kw):
 
 def swil_check_config(demos: str, **kw):
   """SWIL's learning check on point_goal (tests/test_learning_check.py and
-  experiments/probe_check.py): the `probe` preset (swil_jax/config.py) with `demos` and
+  experiments/probe_check.py): the `probe` preset (swil_jax/presets.py) with `demos` and
   no checkpoints. Measured (CPU, 2 seeds): 1.06 / 0.99, reward zeroed 0.43 / 0.07,
   flipped 0.02 / 0.02."""
   import dataclasses
-  from swil_jax import config
-  cfg = config.config_from_dict(config.merge(config.PRESETS["probe"],
+  from swil_jax import config, presets
+  cfg = config.config_from_dict(config.merge(presets.PRESETS["probe"],
                                              {"demos": str(demos), "checkpoint_every": 0}))
   return dataclasses.replace(cfg, **kw)
 

@@ -25,6 +25,7 @@ from swil_jax import preempt
 from swil_jax import rollout
 from swil_jax import runlock
 from swil_jax import sharding
+from swil_jax import validation
 from swil_jax.learners import bc, ppo
 from swil_jax.rewards import registry
 from swil_jax.config import ConfigError, TrainConfig
@@ -42,7 +43,7 @@ def validate(cfg: TrainConfig, *, seeds: int = 1, devices: Optional[Sequence[Any
   naming the field. train() calls this once, before anything is built.
   verbose: print plan's note when seed sharding falls back to one device.
   """
-  config_lib.validate(cfg, seeds=seeds)
+  validation.validate(cfg, seeds=seeds)
   factors = check_reward_factors(cfg, reward_factors)
   check_env_reward_factors(cfg, factors, env_reward_factors)
   runs = seeds * (len(factors) if factors is not None else 1)

@@ -1,6 +1,7 @@
-"""The CLI's documentation: every config field's help text and allowed
-values live in its dataclass metadata (swil_jax/config.py); `--help` and README's config
-table are generated from it, and a bad choice is one line, exit 2, before any env is built."""
+"""The CLI's documentation: every config field's help text, allowed values and bounds
+live in its dataclass metadata (swil_jax/config.py); `--help` and README's config table are
+generated from it (swil_jax/configdocs.py), validation.validate checks it, and a bad choice
+is one line, exit 2, before any env is built."""
 import dataclasses
 import difflib
 from pathlib import Path
@@ -9,7 +10,9 @@ import pytest
 
 from swil_jax import cli
 from swil_jax import config
+from swil_jax import configdocs
 from swil_jax import train
+from swil_jax import validation
 
 README = Path(__file__).resolve().parent.parent / "README.md"
 
@@ -48,7 +51,7 @@ def no_env(monkeypatch):
 
 def test_every_field_has_help_and_its_choices_are_the_lists_validate_checks():
   leaves = config.leaf_fields(config.TrainConfig())
-  assert len(leaves) == len(config.flag_docs()) > 80
+  assert len(leaves) == len(configdocs.flag_docs()) > 80
   for leaf in leaves:
     assert leaf.field.metadata.get("help", "").strip(), f"{leaf.name} has no help text"
   with_choices = {leaf.name: leaf.field.metadata["choices"] for leaf in leaves
@@ -65,9 +68,11 @@ def test_help_lists_every_flag_with_its_meaning_values_and_default(capsys):
   code, out, _ = _main(capsys, "--help")
   assert code == 0 and out.startswith("usage: python -m swil_jax.train")
   text = _words(out)
-  for doc in config.flag_docs():
+  for doc in configdocs.flag_docs():
     metavar = cli.flag_metavar(doc)
-    assert f"--{doc.name} {metavar} {_words(doc.help)} (default {doc.default})" in text, doc.name
+    bounds = f"; {doc.bounds}" if doc.bounds else ""
+    assert f"--{doc.name} {metavar} {_words(doc.help)} (default {doc.default}{bounds})" in text, \
+        doc.name
     if doc.choices is not None:
       assert metavar == "{" + ",".join(map(str, doc.choices)) + "}"
     if doc.alias:
@@ -85,6 +90,10 @@ def test_help_lists_every_flag_with_its_meaning_values_and_default(capsys):
   assert "--env {ant,halfcheetah,hopper,humanoid,walker2d,inverted_pendulum," in text
   assert "--backend {mjx,positional,generalized,spring} same as --env.backend" in text
   assert "--sac.alpha_lr FLOAT|none" in text and "--sac.policy_hidden INT,INT,..." in text
+  assert "--num_envs INT parallel envs (default 1; >= 1)" in text
+  assert "--sac.tau FLOAT Polyak rate of the target critics (default 0.005; in (0, 1])" in text
+  assert "--learning_starts INT env steps of uniform random actions before learning (the " \
+      "prefill) (default 5000; >= 0)" in text
   assert "--shard_seeds {true,false} split the seed axis over all devices when seeds % devices" \
       in text
   assert ("--preset {ant,halfcheetah,hopper,humanoid,walker2d,fast,authors,max-sw,cpu,"
@@ -129,7 +138,7 @@ def test_a_bad_choice_is_one_line_exit_2_before_the_env_is_built(capsys, no_env,
 
 
 def test_every_choice_field_rejects_a_value_outside_its_choices(capsys, no_env):
-  for doc in config.flag_docs():
+  for doc in configdocs.flag_docs():
     if doc.choices is None:
       continue
     bad = "nope" if isinstance(doc.choices[0], str) else "7"
@@ -150,40 +159,73 @@ def test_argparse_errors_are_one_line_too(capsys, argv, message):
 
 def test_readme_config_table_is_current():
   text = README.read_text()
-  start, end = text.find(config.README_START), text.find(config.README_END)
-  assert 0 <= start < end, (f"README.md lacks the {config.README_START} / "
-                            f"{config.README_END} markers")
-  have = text[start + len(config.README_START):end].strip("\n").splitlines()
-  want = config.markdown_table().strip("\n").splitlines()
+  start, end = text.find(configdocs.README_START), text.find(configdocs.README_END)
+  assert 0 <= start < end, (f"README.md lacks the {configdocs.README_START} / "
+                            f"{configdocs.README_END} markers")
+  have = text[start + len(configdocs.README_START):end].strip("\n").splitlines()
+  want = configdocs.markdown_table().strip("\n").splitlines()
   diff = "\n".join(difflib.unified_diff(have, want, "README.md", "generated", lineterm="", n=0))
   assert have == want, (f"README.md's config table differs from the field metadata in "
-                        f"swil_jax/config.py; regenerate it with: {config.README_COMMAND}\n"
+                        f"swil_jax/config.py; regenerate it with: {configdocs.README_COMMAND}\n"
                         + diff[:3000])
 
 
 def test_markdown_table_has_one_row_per_field_and_the_readme_writer(tmp_path, capsys):
-  rows = [r for r in config.markdown_table().splitlines() if r.startswith("| `--")]
-  assert [r.split("`")[1] for r in rows] == ["--" + d.name for d in config.flag_docs()]
-  assert ("| `--disc.gradient_penalty` | float | `0.0` | coefficient of (\\|grad g\\| - 1)^2 "
+  rows = [r for r in configdocs.markdown_table().splitlines() if r.startswith("| `--")]
+  assert [r.split("`")[1] for r in rows] == ["--" + d.name for d in configdocs.flag_docs()]
+  assert ("| `--disc.gradient_penalty` | float >= 0 | `0.0` | coefficient of (\\|grad g\\| - 1)^2 "
           "at interpolates (0: none) |") in rows
   assert ("| `--reward.standardize` | `true`, `false` | `false` | measure each slice") in \
-      config.markdown_table()
+      configdocs.markdown_table()
   f = tmp_path / "README.md"
-  f.write_text(f"# x\n\n{config.README_START}\n| stale |\n{config.README_END}\n\ntail\n")
-  assert config.main(["--readme", str(f)]) == 0
-  assert f.read_text() == (f"# x\n\n{config.README_START}\n{config.markdown_table()}"
-                           f"{config.README_END}\n\ntail\n")
-  assert config.main(["--readme", str(f)]) == 0 and "already current" in capsys.readouterr().out
+  f.write_text(f"# x\n\n{configdocs.README_START}\n| stale |\n{configdocs.README_END}\n\ntail\n")
+  assert configdocs.main(["--readme", str(f)]) == 0
+  assert f.read_text() == (f"# x\n\n{configdocs.README_START}\n{configdocs.markdown_table()}"
+                           f"{configdocs.README_END}\n\ntail\n")
+  assert configdocs.main(["--readme", str(f)]) == 0 and "already current" in capsys.readouterr().out
   f.write_text("no markers\n")
   with pytest.raises(SystemExit) as e:
-    config.main(["--readme", str(f)])
+    configdocs.main(["--readme", str(f)])
   assert e.value.code == 2 and "has no <!-- config-table:start -->" in capsys.readouterr().err
 
 
 def test_validate_names_env_and_backend_by_their_short_flags():
   cfg = config.TrainConfig()
   with pytest.raises(config.ConfigError, match=r"^unknown env 'pong'; valid: ant, "):
-    config.validate(dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, name="pong")))
+    validation.validate(dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, name="pong")))
   with pytest.raises(config.ConfigError, match=r"^unknown disc.activation 'gelu'"):
-    config.validate(dataclasses.replace(cfg, disc=dataclasses.replace(cfg.disc,
-                                                                      activation="gelu")))
+    validation.validate(dataclasses.replace(cfg, disc=dataclasses.replace(cfg.disc,
+                                                                          activation="gelu")))
+
+
+def test_every_bounded_field_is_checked_from_its_metadata():
+  """validate's one loop checks the bounds in every field's metadata ("minimum",
+  "exclusive_minimum", "maximum", "finite"): a value just outside them is refused, by name,
+  and --help / README's table show them."""
+  keys = ("minimum", "exclusive_minimum", "maximum", "finite")
+  bounded = [leaf for leaf in config.leaf_fields(config.TrainConfig())
+             if any(k in leaf.field.metadata for k in keys)]
+  assert len(bounded) > 40
+  docs = {d.name: d for d in configdocs.flag_docs()}
+  for leaf in bounded:
+    meta = leaf.field.metadata
+    if "maximum" in meta:
+      bad = meta["maximum"] + 0.5
+    elif "minimum" in meta:
+      bad = meta["minimum"] - 1
+    elif "exclusive_minimum" in meta:
+      bad = meta["exclusive_minimum"]
+    else:
+      bad = float("nan")
+    section, _, name = leaf.name.rpartition(".")
+    d = {section: {name: (bad,) if isinstance(leaf.value, tuple) else bad}} if section else \
+        {name: bad}
+    cfg = config.config_from_dict(d)
+    with pytest.raises(config.ConfigError, match=r"^(every entry of )?" + leaf.name.replace(
+        ".", r"\.") + " must be "):
+      validation.validate(cfg)
+    assert docs[leaf.name].bounds and docs[leaf.name].bounds in docs[leaf.name].values
+  assert docs["sac.discount"].values == "float in [0, 1]"
+  assert docs["disc.hidden"].values == "ints >= 1, comma-separated"
+  assert docs["sac.alpha_lr"].values == "float > 0 or none"
+  assert docs["reward.scale"].values == "finite float"

@@ -21,7 +21,8 @@ SCRIPT = " as __main__"   # suffix of a file's `if __name__ == "__main__":` node
 # modules of its own layer or of an earlier one. Every module of the package is in exactly
 # one layer (a new module must be placed here, and in the docs' table).
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
-    ("records", ("", "types", "config", "fileio", "optim", "thirdparty_noise")),
+    ("records", ("", "types", "config", "presets", "validation", "configdocs", "fileio",
+                 "optim", "thirdparty_noise")),
     ("pure stages", ("replay", "sac", "demos", "rollout", "probe", "scripted")),
     ("contracts", ("pipeline",)),
     ("reward stages", ("rewards", "rewards.interface", "rewards.spaces",

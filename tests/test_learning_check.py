@@ -9,12 +9,12 @@ return within 2256 env steps, mean over 2 vmapped seeds.
 
   positive control: SAC on the env reward passes it;
   negative controls: the SWIL reward zeroed, and sign-flipped, fail it (slow-marked);
-  SWIL with the max-sw preset (config.PRESETS["max-sw"]: max-SW loss, 10 unbounded
+  SWIL with the max-sw preset (presets.PRESETS["max-sw"]: max-SW loss, 10 unbounded
   slices, nearest rule, relabelled per batch, standardized): does not pass it at this
   budget (xfail, strict, slow).
 Measured on the 2-core CPU (normalized per seed, 2256 steps): SAC 0.60 / 0.70, SWIL with
 the max-sw preset 0.17 / 0.18, zeroed 0.16 / 0.27, flipped 0.15 / 0.25. (These configs pin
-config.PRESETS["max-sw"], the settings those numbers were measured with.)
+presets.PRESETS["max-sw"], the settings those numbers were measured with.)
 
 SWIL's own check (`probe.swil_check_config`: 9000 env steps, the Kantorovich-potential
 reward on the state space): SWIL reaches SWIL_CHECK, and the same run with its reward
@@ -26,7 +26,7 @@ experiments/results/probe_check_point_goal_cpu.json).
 import numpy as np
 import pytest
 
-from swil_jax import config, probe, train
+from swil_jax import config, presets, probe, train
 from swil_jax.config import TrainConfig
 
 CHECK = 0.45
@@ -34,7 +34,7 @@ SWIL_CHECK = 0.70
 
 
 def probe_config(demos: str, **kw) -> TrainConfig:
-  return config.config_from_dict(config.PRESETS["max-sw"],
+  return config.config_from_dict(presets.PRESETS["max-sw"],
                                  base=probe.check_config(demos, **kw))
 
 

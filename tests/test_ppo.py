@@ -13,6 +13,7 @@ from swil_jax import sharding
 from swil_jax.learners import ppo
 from swil_jax.rewards import registry
 from swil_jax import sac as sac_lib
+from swil_jax import validation
 from swil_jax.config import DiscConfig, EnvConfig, SACConfig, TrainConfig
 from conftest import GOAL_ENV
 
@@ -104,8 +105,9 @@ def test_make_pipeline_rejects_indivisible_minibatches():
   with pytest.raises(ValueError, match="num_minibatches"):
     ppo.make_pipeline(cfg, env, env, imit,
                       ppo_cfg=ppo.PPOConfig(unroll_length=5, num_minibatches=3))
+  # The ppo section's own numbers are validate's (once, before anything is built).
   with pytest.raises(ValueError, match="ppo.clip_eps"):
-    ppo.make_pipeline(cfg, env, env, imit, ppo_cfg=ppo.PPOConfig(clip_eps=0.0))
+    validation.validate(dataclasses.replace(cfg, ppo=ppo.PPOConfig(clip_eps=0.0)))
 
 
 def _run(cfg, ppo_cfg, demos, seeds=1, evaluate=True):

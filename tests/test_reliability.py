@@ -507,7 +507,7 @@ def _cfg(**d):
     ({"total_steps": -5}, 1, "total_steps must be a positive integer, got -5"),
     ({"log_every": 0}, 1, "log_every must be a positive integer, got 0"),
     ({"sac": {"batch_size": 0}}, 1, "sac.batch_size must be a positive integer, got 0"),
-    ({"learning_starts": -1}, 1, "learning_starts must be >= 0, got -1"),
+    ({"learning_starts": -1}, 1, "learning_starts must be a non-negative integer, got -1"),
     ({"buffer_size": 2}, 1, "buffer_size (2) must hold one step of all envs (num_envs=4)"),
     ({"sac": {"batch_size": 5000}}, 1, "sac.batch_size (5000) is larger than buffer_size (4000)"),
     # SWIL samples its update batch from the replay too.

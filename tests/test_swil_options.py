@@ -14,6 +14,7 @@ import pytest
 
 from swil_jax import sac
 from swil_jax import config as config_lib
+from swil_jax import presets
 from swil_jax.rewards import projection, registry, spaces, swil
 from swil_jax.rewards import sliced_wasserstein as R
 from swil_jax.config import DiscConfig, RewardConfig, SACConfig, TrainConfig
@@ -443,7 +444,7 @@ def test_bad_option_values_are_refused_before_compiling(over, message):
 
 
 def test_authors_preset_and_alpha_lr_none_from_json():
-  cfg = config_lib.config_from_dict(config_lib.PRESETS["authors"])
+  cfg = config_lib.config_from_dict(presets.PRESETS["authors"])
   assert (cfg.disc.loss, cfg.disc.expert_label, cfg.disc.bounded, cfg.disc.num_slices) == (
       "bce", 0, True, 1)
   assert (cfg.reward.rule, cfg.reward.atom_weight, cfg.reward.relabel,

@@ -21,7 +21,7 @@ def tiny(demos: str | None = None, **kw) -> TrainConfig:
       algo="swil" if demos else "sac", demos=demos, num_demos=4, num_envs=4,
       total_steps=1256, learning_starts=256, log_every=500, eval_every=500,
       checkpoint_every=500, eval_episodes=4, buffer_size=10_000,
-      # The max-sw preset's SWIL and SAC settings (config.PRESETS["max-sw"]: max-SW loss,
+      # The max-sw preset's SWIL and SAC settings (presets.PRESETS["max-sw"]: max-SW loss,
       # 10 unbounded slices, nearest rule, relabelled per batch, standardized, alpha lr
       # 3e-4, no policy delay): the measured returns below were taken with these.
       sac=SACConfig(batch_size=64, alpha_lr=3e-4, policy_delay=1),
@@ -97,7 +97,7 @@ BAD_ARGS = [
     (["--preset", "gpu9"], "unknown preset 'gpu9'"),
     (["--sac.batch_size", "512", "--buffer_size", "300"], "larger than buffer_size"),
     (["--reward.space", "xyz"], "unknown reward.space 'xyz'"),
-    # the learners' and baselines' own sections, checked by config.validate too (one
+    # the learners' and baselines' own sections, checked by validation.validate too (one
     # line, exit 2, before the env is built)
     (["--algo", "gail-ppo", "--ppo.clip_eps", "-1"], "ppo.clip_eps must be a positive number"),
     (["--algo", "bc", "--bc.num_steps", "0"], "bc.num_steps must be a positive integer"),

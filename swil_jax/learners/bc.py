@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from swil_jax import config, optim
+from swil_jax import optim, validation
 from swil_jax.config import BC_LOSSES, BCConfig
 from swil_jax import demos as demos_lib
 from swil_jax import rollout
@@ -41,7 +41,7 @@ from swil_jax.types import Metrics, Transition
 def bc_config(cfg: Any) -> BCConfig:
   """`cfg.bc` if the TrainConfig has it, else the defaults; validated."""
   bcfg = getattr(cfg, "bc", None) or BCConfig()
-  config.check_bc(bcfg)
+  validation.check_bc(bcfg)
   return bcfg
 
 
@@ -138,8 +138,8 @@ def pretrain(nets: sac_lib.SACNetworks, sac_state: sac_lib.SACState, expert: Tra
   Returns:
     The SAC state with the cloned policy.
   """
-  config.check_bc(BCConfig(num_steps=steps, batch_size=batch_size, learning_rate=learning_rate,
-                  loss=loss))
+  validation.check_bc(BCConfig(num_steps=steps, batch_size=batch_size,
+                               learning_rate=learning_rate, loss=loss))
   if fit_normalizer_first:
     sac_state = fit_normalizer(sac_state, expert)
   optimizer = optax.adam(learning_rate)
@@ -189,8 +189,9 @@ def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: ImitationReward, *,
     pipeline.Pipeline(init, chunk, evaluate, schedule).
   """
   del imit
+  if bc_cfg is not None:
+    validation.check_bc(bc_cfg)   # (bc_config checks cfg.bc)
   bcfg = bc_cfg or bc_config(cfg)
-  config.check_bc(bcfg)
   nets = sac_lib.make_networks(rollout.obs_size(env), rollout.action_size(env), cfg.sac)
   optimizer = optax.adam(bcfg.learning_rate)
   sizes = make_sizes(cfg, bcfg)

@@ -40,7 +40,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from swil_jax import config, optim
+from swil_jax import optim
 from swil_jax.config import PPOConfig
 from swil_jax import demos as demos_lib
 from swil_jax import replay as replay_lib
@@ -54,10 +54,9 @@ from swil_jax.types import Metrics, Transition
 
 
 def ppo_config(cfg: Any) -> PPOConfig:
-  """`cfg.ppo` if the TrainConfig has it, else the defaults; validated."""
-  pcfg = getattr(cfg, "ppo", None) or PPOConfig()
-  config.check_ppo(pcfg)
-  return pcfg
+  """`cfg.ppo` if the TrainConfig has it, else the defaults. Not checked here:
+  `validation.validate` (which train() runs first) checks the section's numbers."""
+  return getattr(cfg, "ppo", None) or PPOConfig()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -270,16 +269,16 @@ def make_pipeline(cfg: Any, env: Any, eval_env: Any, imit: ImitationReward, *,
     eval_env: env for `evaluate`.
     imit: the reward ("gail-ppo": GAIL-SN); any ImitationReward works (with
       relabel=False its observed reward is used; "sac" gives PPO on the env reward).
-    ppo_cfg: overrides `ppo_config(cfg)`.
+    ppo_cfg: overrides `ppo_config(cfg)`; like cfg.ppo, its numbers are not checked here
+      (`validation.validate` checks a TrainConfig's ppo section).
 
   Returns:
     pipeline.Pipeline(init, chunk, evaluate, schedule).
 
   Raises:
-    ValueError: bad PPO settings, or U E not divisible by num_minibatches.
+    ValueError: U E not divisible by num_minibatches.
   """
   pcfg = ppo_cfg or ppo_config(cfg)
-  config.check_ppo(pcfg)
   sizes = make_sizes(cfg, imit.uses_updates, pcfg)
   e, u = sizes.num_envs, sizes.unroll_length
   batch, minibatch = sizes.rollout_size, sizes.minibatch_size

@@ -62,7 +62,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from swil_jax import config, optim
+from swil_jax import optim, validation
 from swil_jax.config import DAC_REWARDS, BaselineConfig
 from swil_jax.rewards import interface, projection, spaces
 from swil_jax.rewards.interface import PolicyContext
@@ -72,7 +72,7 @@ from swil_jax.types import Metrics, Transition
 def baseline_config(cfg: Any) -> BaselineConfig:
   """`cfg.baselines` if the TrainConfig has it, else the defaults; validated."""
   bcfg = getattr(cfg, "baselines", None) or BaselineConfig()
-  config.check_baselines(bcfg)   # the one set of rules, also run by config.validate
+  validation.check_baselines(bcfg)   # the fields' own rules, as validation.validate checks them
   return bcfg
 
 
