@@ -37,7 +37,7 @@ def validate(cfg: TrainConfig, *, seeds: int = 1, devices: Optional[Sequence[Any
              env_reward_factors: Optional[Sequence[float]] = None) -> sharding.Layout:
   """Checks a run without compiling anything; returns its device layout.
 
-  `config.validate` (every config field), `check_reward_factors`, then `sharding.plan`
+  `validation.validate` (every config field), `check_reward_factors`, then `sharding.plan`
   (shard_envs sizes that must split over `devices`, default jax.devices(); multi-process
   rules; seed sharding sees all len(reward_factors) * seeds runs). Raises ConfigError
   naming the field. train() calls this once, before anything is built.
