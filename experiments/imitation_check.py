@@ -45,6 +45,7 @@ import json
 import re
 import time
 from pathlib import Path
+from typing import Optional
 
 import common
 from swil_jax import config, fileio, presets
@@ -441,6 +442,15 @@ def _pct(x) -> str:
   return "-" if x is None else f"{x:.2f}"
 
 
+def _last_evals_mean(arm: dict, k: int) -> Optional[float]:
+  """An arm's normalized return over its last k evaluations, mean over seeds (its
+  "curve": normalized_per_seed [seeds][evals]); None without a curve."""
+  per = (arm.get("curve") or {}).get("normalized_per_seed")
+  if not per or not per[0]:
+    return None
+  return float(np.mean([row[-k:] for row in per]))
+
+
 def render_check_table(results_root: Path) -> str:
   """experiments/results/imitation_table.md + .json: one row per check summary that has
   the SAC reference arm (imitation_check_<env>_<platform>*.json): SWIL per seed, mean,
@@ -459,6 +469,7 @@ def render_check_table(results_root: Path) -> str:
     ratio = lambda arm, k: (float(np.mean(beh[arm][k])) if beh[arm].get(k) else None)
     ref = s["against_reference"]
     cfg = s["config"]
+    last3 = {arm: _last_evals_mean(a, 3) for arm, a in arms.items()}
     row = {
         "env": s["env"], "variant": s["variant"], "file": path.name,
         "swil_per_seed": per, "swil_mean": sw["normalized_mean"], "swil_iqm": common.iqm(per),
@@ -468,6 +479,9 @@ def render_check_table(results_root: Path) -> str:
         "sac_per_seed": arms["sac"]["normalized_per_seed"],
         "sac_mean": arms["sac"]["normalized_mean"],
         "swil_over_sac": ref["swil_over_sac"], "passed_vs_reference": ref["passed"],
+        "last3_mean": last3,
+        "swil_over_sac_last3": (last3["swil"] / last3["sac"]
+                                if last3["swil"] is not None and last3["sac"] else None),
         "reference_same_program": ref.get("same_program", True),
         "length_ratio": {arm: ratio(arm, "length_ratio_per_seed") for arm in arms},
         "velocity_ratio": {arm: ratio(arm, "velocity_ratio_per_seed") for arm in arms},
@@ -485,7 +499,8 @@ def render_check_table(results_root: Path) -> str:
         f"{row['swil_iqm']:.2f} [{lo:.2f}, {hi:.2f}] | {row['zero_mean']:.2f} | "
         f"{row['flipped_mean']:.2f} | {row['sac_mean']:.2f}"
         f"{'' if row['reference_same_program'] else ' (own program)'} | "
-        f"{_pct(row['swil_over_sac'])} | "
+        f"{_pct(row['swil_over_sac'])} | {_pct(last3['swil'])} / {_pct(last3['sac'])} = "
+        f"{_pct(row['swil_over_sac_last3'])} | "
         f"{'yes' if ref['passed'] else 'no'} | {_pct(lr.get('swil'))} / {_pct(vr.get('swil'))} | "
         f"{_pct(lr.get('zero'))} / {_pct(vr.get('zero'))} | {_pct(lr.get('sac'))} / "
         f"{_pct(vr.get('sac'))} | {b['env_steps'] // 1000}k, {b['num_envs']} envs, UTD "
@@ -518,7 +533,10 @@ def render_check_table(results_root: Path) -> str:
       "return. Arms with the same seeds in one program: SWIL, its reward zeroed, its reward "
       "sign-flipped, and SAC on the env's own reward (the reference: what the budget "
       "allows). IQM: interquartile mean over seeds, with a percentile-bootstrap 95% CI "
-      "(10k resamples; with 2 seeds it spans the two values). Pass vs the reference: SWIL "
+      "(10k resamples; with 2 seeds it spans the two values). Last 3 evals: SWIL's and "
+      "SAC's mean normalized return over their last 3 evaluations (75k steps at the check's "
+      "eval interval) and its ratio, a steadier read than one final evaluation. Pass vs the "
+      "reference (on the final evaluations): SWIL "
       f">= {PASS_REFERENCE} x SAC and both controls <= {PASS_CONTROL} and below half of "
       "SWIL. Behaviour: the final policies' episode length / forward velocity over "
       "10 deterministic episodes, each as a ratio to the demonstrations' own (1.00 / 1.00: "
@@ -526,9 +544,9 @@ def render_check_table(results_root: Path) -> str:
       "env that does not terminate it).",
       "",
       "| env | SWIL per seed | SWIL mean | IQM [95% CI] | zero | flipped | SAC ref | "
-      "SWIL / SAC | pass vs ref | SWIL length / velocity | zero length / velocity | "
-      "SAC length / velocity | budget | device | wall s | commit |",
-      "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+      "SWIL / SAC | last 3 evals: SWIL / SAC | pass vs ref | SWIL length / velocity | "
+      "zero length / velocity | SAC length / velocity | budget | device | wall s | commit |",
+      "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
       *rows, "",
       "## Baselines at the same budget",
       "",
