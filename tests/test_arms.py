@@ -196,7 +196,7 @@ def test_bad_env_reward_factors_are_refused(pendulum_demos, factors, env, messag
 def test_env_reward_arm_is_recorded_and_resumes(goal_demos, tmp_path):
   """The reference arm (SWIL reward x 0 + env reward x 1) beside a SWIL arm: its stored
   rewards are the env's (the reward statistics of the arm are those of the env reward
-  logged while training), the factors are recorded, and --resume keeps them."""
+  logged while training), and the factors are recorded."""
   cfg = tiny(goal_demos, env=GOAL_ENV, total_steps=456, log_every=100, eval_every=100,
              checkpoint_every=100)
   cfg = dataclasses.replace(cfg, reward=dataclasses.replace(cfg.reward, relabel=False))
@@ -218,12 +218,7 @@ def test_env_reward_arm_is_recorded_and_resumes(goal_demos, tmp_path):
   assert stored["env_reward_factors"] == [0.0, 1.0]
   summary = json.loads((tmp_path / "full" / "summary.json").read_text())
   assert summary["env_reward_factors"] == [0.0, 1.0]
-  part = str(tmp_path / "part")
-  train.train(cfg, out_dir=part, stop_after_chunks=1, **kw)
-  with pytest.raises(ConfigError, match="env_reward_factors: stored"):
-    train.train(cfg, out_dir=part, resume=True, seeds=1, reward_factors=(1.0, 0.0))
-  resumed = train.train(cfg, out_dir=part, resume=True, **kw)
-  assert strip_time(resumed.metrics) == strip_time(full.metrics)
+  # (resuming a cut run with its env reward arm: test_controls_flag_runs_the_arms_...)
 
 
 def _cli(capsys, *argv) -> tuple[int, str, str]:
@@ -256,7 +251,7 @@ def test_controls_flag_runs_the_arms_and_resume_keeps_them(goal_demos, tmp_path,
       2, [1.0, 0.0, -1.0, 0.0], [0.0, 0.0, 0.0, 1.0])
   summary = json.loads((full / "summary.json").read_text())
   norm = summary["normalized_return_per_seed"]
-  assert len(norm) == 8
+  assert len(norm) == 8 and len(set(norm)) > 1
   assert list(summary["arms"]) == ["swil", "zero", "flipped", "sac"]
   for a, name in enumerate(summary["arms"]):
     assert summary["arms"][name]["normalized_return_per_seed"] == norm[2 * a:2 * a + 2]
@@ -277,6 +272,8 @@ def test_controls_flag_runs_the_arms_and_resume_keeps_them(goal_demos, tmp_path,
               out_dir=str(part), stop_after_chunks=1)
   code, _, err = _cli(capsys, "--resume", "--out", part, "--controls")
   assert code == 2 and "drop --controls" in err
+  with pytest.raises(ConfigError, match="env_reward_factors: stored"):
+    train.train(cfg, out_dir=str(part), resume=True, seeds=2, reward_factors=factors)
   code, _, err = _cli(capsys, "--resume", "--out", part, "--no-progress")
   assert code == 0, err[-2000:]
   lines = lambda d: [json.loads(x) for x in (d / "metrics.jsonl").read_text().splitlines()]
