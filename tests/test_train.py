@@ -40,6 +40,8 @@ def strip_time(lines):
 # tests/test_arms.py's 2-arm x 2-seed program.
 
 
+@pytest.mark.slow  # SAC learning from the env reward is in the default suite as
+# tests/test_learning_check.py::test_ground_truth_sac_passes_the_check (point_goal, 2 seeds)
 def test_sac_with_ground_truth_reward_raises_return():
   r = train.train(tiny(None, total_steps=2756), seeds=1)
   first, last = r.metrics[0]["eval_return_mean"], r.metrics[-1]["eval_return_mean"]
