@@ -6,8 +6,9 @@
   python experiments/imitation_check.py --variants baseline-dac --arms swil   # a baseline
   python experiments/imitation_check.py --env walker2d --render-only   # tables + PNGs + behaviour
 
-Each *variant* is one SWIL configuration (VARIANTS: the authors' pipeline, and that
-pipeline with one factor changed, and the max-sw preset) or a baseline. Each variant
+Each *variant* is one SWIL configuration (VARIANTS: the authors' pipeline, that pipeline
+with the changes named, "unit-<factor>": one FACTORS change from the defaults
+authors-unit-weight, and the max-sw preset) or a baseline ("baseline-<algo>"). Each variant
 runs up to four *arms* with the same seeds: "swil" (the reward as configured), "zero"
 (reward x 0: SAC's entropy bonus alone), "flipped" (reward x -1) and "sac" (the reward x 0
 plus the env's own reward: SAC on the env reward, the reference of what the budget
@@ -53,57 +54,54 @@ from swil_jax import demos as demos_lib
 import jax
 import numpy as np
 
-# One factor at a time from the authors' pipeline (presets.PRESETS["authors"]).
+# The single factors of the ablation, each one change to a SWIL configuration.
+FACTORS = {
+    "relabel": {"reward": {"relabel": True}},
+    "nearest": {"reward": {"rule": "nearest"}},
+    "unbounded": {"disc": {"bounded": False}},
+    "expert-label-1": {"disc": {"expert_label": 1}},
+    "max-sw": {"disc": {"loss": "max_sw"}},
+    "alpha-lr-3e-4": {"sac": {"alpha_lr": 3e-4}},
+    "no-policy-delay": {"sac": {"policy_delay": 1}},
+    "absorbing": {"reward": {"absorbing": True}},
+    "standardize": {"reward": {"standardize": True}},
+    "10-slices": {"disc": {"num_slices": 10}},
+}
+# The SWIL configurations of the ablation table, from the authors' pipeline
+# (presets.PRESETS["authors"]) with the changes named.
 VARIANTS = {
     "authors": {},
-    "authors-relabel": {"reward": {"relabel": True}},
-    "authors-nearest": {"reward": {"rule": "nearest"}},
+    "authors-nearest": FACTORS["nearest"],
+    # the defaults (the check's configuration, CHECK_VARIANT): unit atom weights
     "authors-unit-weight": {"reward": {"atom_weight": "unit"}},
-    "authors-unbounded": {"disc": {"bounded": False}},
-    "authors-expert-label-1": {"disc": {"expert_label": 1}},
-    "authors-max-sw": {"disc": {"loss": "max_sw"}},
-    "authors-alpha-lr-3e-4": {"sac": {"alpha_lr": 3e-4}},
-    "authors-no-policy-delay": {"sac": {"policy_delay": 1}},
-    "authors-absorbing": {"reward": {"absorbing": True}},
-    "authors-standardize": {"reward": {"standardize": True}},
-    "authors-10-slices": {"disc": {"num_slices": 10}},
-    # Combinations (more than one factor changed), candidates for the defaults.
     "authors-unbounded-std-unit": {"disc": {"bounded": False},
                                    "reward": {"standardize": True, "atom_weight": "unit"}},
-    "authors-unbounded-std-unit-absorbing": {
-        "disc": {"bounded": False},
-        "reward": {"standardize": True, "atom_weight": "unit", "absorbing": True}},
     "authors-nearest-unit-x50": {"reward": {"rule": "nearest", "atom_weight": "unit",
                                             "scale": 50.0}},
-    "authors-nearest-unit-x200": {"reward": {"rule": "nearest", "atom_weight": "unit",
-                                             "scale": 200.0}},
-    "authors-transport-absorbing": {"reward": {"rule": "nearest", "atom_weight": "unit",
-                                               "form": "transport", "absorbing": True}},
-    # The smooth transport reward -(x - e_rank(x))^2 on standardized, unbounded slices, with
+    # The smooth transport reward -(x - e_rank(x))^2, on standardized, unbounded slices with
     # the sign of terminations handled by a survival offset (r in ~[0, 4] near the expert)
-    # or by DAC's absorbing states.
+    # or by DAC's absorbing states; and on the nearest rule with absorbing states (the two
+    # absorbing ones were stopped early: imitation/stopped/).
     "authors-transport-std-offset4": {"disc": {"bounded": False},
                                       "reward": {"form": "transport", "standardize": True,
                                                  "atom_weight": "unit", "offset": 4.0}},
     "authors-transport-std-absorbing": {"disc": {"bounded": False},
                                         "reward": {"form": "transport", "standardize": True,
                                                    "atom_weight": "unit", "absorbing": True}},
+    "authors-transport-absorbing": {"reward": {"rule": "nearest", "atom_weight": "unit",
+                                               "form": "transport", "absorbing": True}},
     # The Kantorovich-potential reward (rewards/sliced_wasserstein.py: kantorovich_potential)
     # on standardized, unbounded slices, unit weights (the potential is already per
     # probability measure).
     "authors-potential-std": {"disc": {"bounded": False},
                               "reward": {"form": "potential", "standardize": True,
                                          "atom_weight": "unit"}},
-    # References, not SWIL (only the "swil" arm means anything for them): SAC on the
-    # ground-truth env reward (what this budget allows at best), and the DAC baseline.
-    # Both pin the max-sw preset (presets.PRESETS["max-sw"]), the settings their cells were
-    # run with: sac-env-reward then sets the authors' SAC, dac keeps alpha lr 3e-4 and no
-    # policy delay; the SWIL fields are pinned too, so the stored configs stay equal
-    # (neither reads them).
+    # SAC on the ground-truth env reward as its own program (the check's "sac" arm puts it
+    # in SWIL's program): what this budget allows at best. Its cells were run with the
+    # max-sw preset's fields pinned and the authors' SAC (it reads no SWIL field).
     "sac-env-reward": config.merge({"_from": "cpu", **presets.PRESETS["max-sw"]},
                                    {"algo": "sac", "sac": {"alpha_lr": None,
                                                            "policy_delay": 2}}),
-    "dac": {"_from": "cpu", **presets.PRESETS["max-sw"], "algo": "dac"},
     # The paper's baselines at the check's budget with this project's defaults (their own
     # discriminators and rewards, swil_jax/rewards/baselines.py; BC: 10k gradient steps on
     # the demo, no env steps but its evaluations). Only the "swil" arm (the algorithm as
@@ -116,12 +114,10 @@ VARIANTS = {
     # of these.
     "max-sw": {"_from": "cpu", **presets.PRESETS["max-sw"]},
 }
-# The same single factors changed from authors-unit-weight (the closest to passing), as
-# "unit-<factor>": the ablation around the configuration that imitates.
-_SINGLE = ("relabel", "nearest", "unbounded", "expert-label-1", "max-sw", "alpha-lr-3e-4",
-           "no-policy-delay", "absorbing", "standardize", "10-slices")
-VARIANTS.update({f"unit-{k}": config.merge(VARIANTS["authors-unit-weight"],
-                                                  VARIANTS[f"authors-{k}"]) for k in _SINGLE})
+# The ablation around the defaults: each single factor changed from authors-unit-weight,
+# as "unit-<factor>".
+VARIANTS.update({f"unit-{k}": config.merge(VARIANTS["authors-unit-weight"], change)
+                 for k, change in FACTORS.items()})
 ARMS = {"swil": 1.0, "zero": 0.0, "flipped": -1.0}
 # The reference arm "sac": the SWIL reward zeroed and the env's own reward added (train's
 # env_reward_factors): SAC on the env reward with the same seeds, SAC settings and budget,
@@ -574,8 +570,7 @@ def render_table(results_root: Path, cells: Path, env: str) -> str:
            "value near it with a low eval return means a gait like the expert's that falls.",
            "",
            "`sac-env-reward` is not imitation: SAC (the authors' SAC settings) on the env's own "
-           "reward, same budget, the best this benchmark's budget allows a reward to reach. "
-           "`dac` is the DAC baseline at the cpu preset.",
+           "reward, same budget, the best this benchmark's budget allows a reward to reach.",
            "",
            "| variant | swil final (per seed) | mean | best eval mean | train r/step | zero | "
            "flipped | steps | UTD | SAC nets | seeds | wall s | device |",
