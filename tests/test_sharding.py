@@ -47,6 +47,7 @@ from jax.sharding import PartitionSpec as P
 sys.path.insert(0, {tests!r})
 from test_train import tiny
 from swil_jax import train as T, rollout
+from swil_jax import demos as demos_lib
 from conftest import GOAL_ENV
 from swil_jax.learners import offpolicy
 from swil_jax.rewards import registry
@@ -163,7 +164,7 @@ o, a = rollout.obs_size(env), rollout.action_size(env)
 imit = registry.make("sac", cfg, o, a)
 layout = sharding.plan(cfg, seeds=8)
 pipe = layout.pipeline(cfg, env, env, imit)
-experts = layout.replicate(T.load_expert(cfg, o, a).transitions)
+experts = layout.replicate(demos_lib.load_expert(cfg, o, a).transitions)
 keys, _ = T.seed_keys(0, 8)
 state = jax.eval_shape(pipe.init, keys, experts)   # lowering needs shapes only
 hlo = pipe.chunk.lower(state, experts).compile().as_text()
@@ -221,7 +222,7 @@ cfg = tiny(DEMOS, total_steps=456, log_every=100, eval_every=100, shard_envs=Tru
            reward=dataclasses.replace(tiny().reward, replace_atoms=True))
 env = rollout.make_env(cfg.env)
 o, a = rollout.obs_size(env), rollout.action_size(env)
-expert = T.load_expert(cfg, o, a).transitions
+expert = demos_lib.load_expert(cfg, o, a).transitions
 imit = registry.make(cfg.algo, cfg, o, a)
 layout = sharding.plan(cfg, seeds=2)
 assert layout.mode == "envs" and layout.num_devices == 4
