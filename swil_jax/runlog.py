@@ -176,8 +176,9 @@ class RunDir:
   def __init__(self, out_dir: str, *, cfg: Any, seeds: int, resume: bool, wandb: bool = False,
                checked: bool = False, reward_factors: Optional[Sequence[float]] = None,
                env_reward_factors: Optional[Sequence[float]] = None):
-    """checked: `check_run_dir(out_dir, resume=resume)` already passed (train() runs it
-    before the env build, so a bad --out fails fast); else it runs here.
+    """checked: `check_run_dir(out_dir, resume=resume, cfg=cfg, seeds=seeds, ...)` already
+    passed, the stored config's comparison included (train() runs it before the env build,
+    so a bad --out fails fast); else both run here.
     reward_factors, env_reward_factors: train()'s (checked) factors, or None."""
     from swil_jax.checkpoint import Checkpointer
     if not checked:
@@ -194,7 +195,7 @@ class RunDir:
     self.env_reward_factors = record.get("env_reward_factors")
     self.runs = seeds * (len(reward_factors) if reward_factors is not None else 1)
     cfg_path = self.path / "config.json"
-    if resume:   # train() logs the resume event
+    if resume and not checked:   # train() logs the resume event
       self.check_stored_config(cfg_path, cfg, seeds, self.reward_factors,
                                 self.env_reward_factors)
     else:
