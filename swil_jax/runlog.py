@@ -195,9 +195,10 @@ class RunDir:
     self.env_reward_factors = record.get("env_reward_factors")
     self.runs = seeds * (len(reward_factors) if reward_factors is not None else 1)
     cfg_path = self.path / "config.json"
-    if resume and not checked:   # train() logs the resume event
-      self.check_stored_config(cfg_path, cfg, seeds, self.reward_factors,
-                                self.env_reward_factors)
+    if resume:   # the stored config stays as written; train() logs the resume event
+      if not checked:
+        self.check_stored_config(cfg_path, cfg, seeds, self.reward_factors,
+                                  self.env_reward_factors)
     else:
       record.update(versions=package_versions(RUN_PACKAGES, missing="not installed"),
                     argv=sys.argv, created=time.strftime("%Y-%m-%dT%H:%M:%S"),

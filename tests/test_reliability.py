@@ -478,7 +478,7 @@ def test_divergence_stops_at_the_first_bad_chunk_and_keeps_good_checkpoints(cli,
   # Nothing but events.jsonl changed: no metrics line, no checkpoint 13, same policy/summary.
   after = {p: p.read_bytes() for p in run.rglob("*") if p.is_file() and "events" not in p.name}
   assert sorted(after) == sorted(before)
-  assert all(after[p] == before[p] for p in before if "tb" not in p.parts)
+  assert [str(p) for p in before if "tb" not in p.parts and after[p] != before[p]] == []
   assert _finished_steps(run / "checkpoints") == [10, 11, 12]
   events = [json.loads(x) for x in (run / "events.jsonl").read_text().splitlines()]
   assert events[-1]["diverged"] == msg[len("error: "):] and events[-1]["env_steps"] == step
