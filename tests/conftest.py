@@ -22,6 +22,16 @@ JAX_CACHE_ENV = {"JAX_COMPILATION_CACHE_DIR": JAX_CACHE_DIR,
                  "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0"} if JAX_CACHE_DIR else {}
 os.environ.update(JAX_CACHE_ENV)
 
+# The suite compiles hundreds of small programs and runs most of them for a few hundred
+# steps, so compiling is most of its time: XLA's CPU backend without LLVM's optimization
+# passes compiles them ~35% faster (measured on two tests/test_rollout.py tests, cache off,
+# this 2-core CPU: 139 s -> 87 s of CPU time) and runs them a little slower. Subprocesses
+# inherit the flags; SWIL_TEST_XLA_OPT=1 keeps XLA's defaults. What a test compares (two runs,
+# a run and its reference) is computed under the same flags.
+FAST_COMPILE_FLAGS = ("" if os.environ.get("SWIL_TEST_XLA_OPT") == "1" else
+                      "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true")
+os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE_FLAGS}".strip()
+
 import jax
 import numpy as np
 import pytest

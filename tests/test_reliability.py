@@ -262,12 +262,12 @@ def cli(tmp_path_factory):
   """Runs `python -m swil_jax.train ARGS` with a shared persistent compilation cache (the
   suite's, tests/conftest.py, so a second suite run reuses these compiles too;
   tests/test_lock.py imports this fixture and compiles the same programs)."""
-  from conftest import JAX_CACHE_DIR
+  from conftest import JAX_CACHE_DIR, FAST_COMPILE_FLAGS
   cache = JAX_CACHE_DIR or tmp_path_factory.mktemp("jax_cache")
   env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(cache),
              JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
              JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0",
-             XLA_FLAGS="--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true")
+             XLA_FLAGS=FAST_COMPILE_FLAGS)
   cmd = [sys.executable, "-m", "swil_jax.train", "--no-progress"]
 
   class Cli:
@@ -686,7 +686,8 @@ def test_shard_envs_needs_num_envs_divisible_by_the_device_count():
                       "--num_envs", "3", "--learning_starts", "300"],
                      capture_output=True, text=True, timeout=120,
                      env=dict(os.environ, JAX_PLATFORMS="cpu", JAX_LOG_COMPILES="1",
-                              XLA_FLAGS="--xla_force_host_platform_device_count=2"))
+                              XLA_FLAGS=os.environ.get("XLA_FLAGS", "")
+                              + " --xla_force_host_platform_device_count=2"))
   assert p.returncode == 2, p.stderr[-2000:]
   assert "error: shard_envs over 2 devices needs multiples of 2: num_envs (3) are not" in p.stderr
   assert "Compiling " not in p.stderr, p.stderr[-2000:]

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import JAX_CACHE_ENV
+from conftest import FAST_COMPILE_FLAGS, JAX_CACHE_ENV
 
 TESTS = Path(__file__).resolve().parent
 
@@ -66,7 +66,8 @@ def _subprocess(script: str, *, x64: bool, devices: int, timeout: int,
                 extra_env: dict | None = None) -> dict:
   """Runs `script` in a fresh Python with `devices` CPU devices; returns its last JSON line."""
   env = {k: v for k, v in os.environ.items() if not k.startswith(("XLA_", "JAX_"))}
-  env.update(JAX_PLATFORMS="cpu", XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}",
+  env.update(JAX_PLATFORMS="cpu",
+             XLA_FLAGS=f"--xla_force_host_platform_device_count={devices} {FAST_COMPILE_FLAGS}",
              JAX_ENABLE_X64="1" if x64 else "0", **JAX_CACHE_ENV, **(extra_env or {}))
   try:
     p = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
