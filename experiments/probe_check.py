@@ -36,8 +36,8 @@ ARMS = {"sac": ("check", "sac", 1.0), "swil": ("check", "swil", 1.0),
         "potential": ("swil_check", "swil", 1.0), "potential-zero": ("swil_check", "swil", 0.0),
         "potential-flipped": ("swil_check", "swil", -1.0)}
 THRESHOLD = {"check": CHECK, "swil_check": SWIL_CHECK}
-def _check_config_max_sw(demos: str):
-  return config.config_from_dict(presets.PRESETS["max-sw"], base=probe.check_config(demos))
+def _check_config_max_sw(demos: str, **kw):
+  return config.config_from_dict(presets.PRESETS["max-sw"], base=probe.check_config(demos, **kw))
 
 
 BUILD = {"check": _check_config_max_sw, "swil_check": probe.swil_check_config}

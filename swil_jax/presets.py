@@ -44,17 +44,14 @@ PRESETS: dict[str, dict[str, Any]] = {
     # env point_goal (swil_jax/probe.py; its 4 scripted demos ship in data/point_goal),
     # 9000 env steps, and the authors' pipeline changed where it failed on this probe:
     # the Kantorovich-potential reward on standardized, unbounded slices with unit
-    # weights, the state space X = S, and a projection-net update every 4 env steps. SAC
-    # nets of 128 x 128: a 1-D env needs no wider ones, and the run costs less than half
-    # of the config's 256 x 256 (docs/swil_pipeline.md, "Probe").
-    # tests/test_learning_check.py (via probe.swil_check_config) runs exactly this.
+    # weights, the state space X = S, and a projection-net update every 4 env steps.
+    # tests/test_learning_check.py runs it with 128 x 128 SAC nets (probe.swil_check_config).
     "probe": {"env": {"name": "point_goal", "backend": "positional", "episode_length": 50},
               "algo": "swil", "num_demos": 4, "num_envs": 4, "total_steps": 9000,
               "learning_starts": 256, "log_every": 500, "eval_every": 500,
               "checkpoint_every": 3000, "eval_episodes": 8, "buffer_size": 10_000,
               "utd_ratio": 1.0,
-              "sac": {"batch_size": 64, "alpha_lr": None, "policy_delay": 2,
-                      "policy_hidden": [128, 128], "q_hidden": [128, 128]},
+              "sac": {"batch_size": 64, "alpha_lr": None, "policy_delay": 2},
               "disc": {"batch_size": 64, "loss": "bce", "expert_label": 0, "bounded": False,
                        "num_slices": 1, "update_every": 4},
               "reward": {"num_atoms": 64, "form": "potential", "space": "s",

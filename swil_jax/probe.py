@@ -86,13 +86,17 @@ def check_config(demos: str, **kw):
 
 def swil_check_config(demos: str, **kw):
   """SWIL's learning check on point_goal (tests/test_learning_check.py and
-  experiments/probe_check.py): the `probe` preset (swil_jax/presets.py) with `demos` and
-  no checkpoints. Measured (CPU, 2 seeds): 1.06 / 0.99, reward zeroed 0.43 / 0.07,
-  flipped 0.02 / 0.02."""
+  experiments/probe_check.py): the `probe` preset (swil_jax/presets.py) with `demos`, no
+  checkpoints and SAC nets of 128 x 128 instead of 256 x 256, so that the check's three
+  arms x 2 seeds fit the test suite's budget. Measured (this 2-core CPU, 2 seeds, the three
+  arms as one program, `python experiments/probe_check.py --one-program`): SWIL
+  0.98 / 0.94, reward zeroed 0.27 / 0.01, flipped 0.02 / 0.02; the preset's 256 x 256
+  nets gave 1.07 / 1.01, 0.26 / 0.08, 0.02 / 0.02 (wall times: docs/swil_pipeline.md)."""
   import dataclasses
   from swil_jax import config, presets
-  cfg = config.config_from_dict(config.merge(presets.PRESETS["probe"],
-                                             {"demos": str(demos), "checkpoint_every": 0}))
+  cfg = config.config_from_dict(config.merge(
+      presets.PRESETS["probe"], {"demos": str(demos), "checkpoint_every": 0,
+                                 "sac": {"policy_hidden": [128, 128], "q_hidden": [128, 128]}}))
   return dataclasses.replace(cfg, **kw)
 
 

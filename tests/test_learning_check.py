@@ -16,11 +16,13 @@ Measured on the 2-core CPU (normalized per seed, 2256 steps): SAC 0.60 / 0.70, S
 the max-sw preset 0.17 / 0.18, zeroed 0.16 / 0.27, flipped 0.15 / 0.25. (These configs pin
 presets.PRESETS["max-sw"], the settings those numbers were measured with.)
 
-SWIL's own check (`probe.swil_check_config`: 9000 env steps, the Kantorovich-potential
-reward on the state space): SWIL reaches SWIL_CHECK, and the same run with its reward
-zeroed or sign-flipped does not (the three arms as one vmapped program). Measured (CPU, 2 seeds): 1.06 / 0.99; zeroed 0.43 / 0.07,
-flipped 0.02 / 0.02 (experiments/probe_check.py writes them to
-experiments/results/probe_check_point_goal_cpu.json).
+SWIL's own check (`probe.swil_check_config`: `--preset probe` with 128 x 128 SAC nets, 9000
+env steps, the Kantorovich-potential reward on the state space): SWIL reaches SWIL_CHECK,
+and the same run with its reward zeroed or sign-flipped does not (the three arms as one
+vmapped program). Measured (CPU, 2 seeds, `python experiments/probe_check.py
+--one-program`, XLA's default flags): 0.98 / 0.94; zeroed 0.27 / 0.01, flipped 0.02 / 0.02;
+under the suite's flags (tests/conftest.py: no LLVM optimization passes, which changes the
+rounding and so the runs) 0.83 / 0.94; zeroed 0.38 / 0.01, flipped 0.02 / 0.02.
 """
 
 import numpy as np
