@@ -18,7 +18,10 @@ difference after one call (the same maths; XLA fuses the two programs differentl
 FLOPs: the matmuls of one update, counted from the layer widths (critic target: policy +
 twin target Q forward; critic loss: twin Q forward and backward; actor: policy forward,
 twin Q forward, backward to the action and the policy weights), against this machine's
-measured rate for a chain of the same [runs, 256, 64] x [runs, 64, 64] batched matmuls.
+measured rate for a chain of [runs, 256, 64] x [runs, 64, 64] batched matmuls. And the bound
+of "the same matmuls" taken literally (`own_dots`): every dot_general of the static program,
+read from its jaxpr with its shapes, contraction and execution count (scan lengths
+multiplied in), run alone in one program; `static_over_alone` is the update's time over theirs.
 
 Writes experiments/results/bench_sac_schedule_<env>_<platform>.json.
 """
@@ -73,6 +76,92 @@ def matmul_rate(runs: int, batch: int, width: int, reps: int = 200) -> float:
   return 2 * runs * batch * width * width * 8 * reps / best / 1e9
 
 
+def jaxpr_dots(closed) -> tuple[list[dict], list[str]]:
+  """Every dot_general the program runs, from its jaxpr: [{lhs, rhs, dims, count}] (count:
+  executions per call, scan lengths multiplied in) and notes on what was not counted
+  exactly (cond branches: each counted as if it ran; while loops: once)."""
+  dots: dict[tuple, int] = {}
+  notes: list[str] = []
+
+  def sub_jaxprs(eqn):
+    for v in eqn.params.values():
+      for x in (v if isinstance(v, (tuple, list)) else (v,)):
+        if isinstance(x, jax.extend.core.ClosedJaxpr):
+          yield x.jaxpr
+        elif isinstance(x, jax.extend.core.Jaxpr):
+          yield x
+
+  def walk(jaxpr, mult: int) -> None:
+    for eqn in jaxpr.eqns:
+      name = eqn.primitive.name
+      if name == "dot_general":
+        lhs, rhs = (v.aval for v in eqn.invars)
+        (lc, rc), (lb, rb) = eqn.params["dimension_numbers"]
+        key = (tuple(lhs.shape), tuple(rhs.shape), str(lhs.dtype),
+               ((tuple(lc), tuple(rc)), (tuple(lb), tuple(rb))))
+        dots[key] = dots.get(key, 0) + mult
+        continue
+      inner = mult * eqn.params["length"] if name == "scan" else mult
+      if name in ("cond", "while") and name not in notes:
+        notes.append(name)
+      for sub in sub_jaxprs(eqn):
+        walk(sub, inner)
+
+  walk(closed.jaxpr, 1)
+  return [{"lhs": list(k[0]), "rhs": list(k[1]), "dtype": k[2],
+           "dims": [[list(x) for x in pair] for pair in k[3]], "count": n}
+          for k, n in dots.items()], notes
+
+
+def _dims(d: dict) -> tuple:
+  """dot `d`'s dimension_numbers as lax.dot_general takes them."""
+  return tuple(tuple(tuple(x) for x in pair) for pair in d["dims"])
+
+
+def dot_flops(d: dict) -> int:
+  """FLOPs of one execution of dot `d` (2 x output size x contracted size)."""
+  (lc, rc), (lb, rb) = _dims(d)
+  out = 1
+  for i, n in enumerate(d["lhs"]):
+    if i not in lc:
+      out *= n
+  for i, n in enumerate(d["rhs"]):
+    if i not in rc and i not in rb:
+      out *= n
+  contracted = 1
+  for i in lc:
+    contracted *= d["lhs"][i]
+  return 2 * out * contracted
+
+
+def dots_alone_seconds(dots: list[dict], repeats: int) -> float:
+  """Best wall time of running exactly `dots` (each its `count` times) and nothing else:
+  one program, each distinct dot in its own scan, each execution depending on the previous
+  one through a scalar added to the smaller operand (so none is hoisted or removed)."""
+  operands = []
+  for i, d in enumerate(dots):
+    k1, k2 = jax.random.split(jax.random.key(i))
+    operands.append((jax.random.normal(k1, d["lhs"], d["dtype"]),
+                     jax.random.normal(k2, d["rhs"], d["dtype"])))
+
+  def run(ops):
+    total = jnp.zeros(())
+    for d, (lhs, rhs) in zip(dots, ops):
+      dims = _dims(d)
+      small_lhs = lhs.size <= rhs.size
+
+      def body(c, _, lhs=lhs, rhs=rhs, dims=dims, small_lhs=small_lhs):
+        l, r = (lhs + c, rhs) if small_lhs else (lhs, rhs + c)
+        out = jax.lax.dot_general(l, r, dims)
+        return out.ravel()[0] * 1e-30, None
+      c, _ = jax.lax.scan(body, jnp.zeros((), lhs.dtype), None, length=d["count"])
+      total = total + c
+    return total
+  f = jax.jit(run).lower(operands).compile()
+  f(operands).block_until_ready()
+  return min(_time(lambda: f(operands).block_until_ready()) for _ in range(repeats))
+
+
 def _time(fn) -> float:
   t0 = time.perf_counter()
   fn()
@@ -109,6 +198,8 @@ def main() -> None:
     f = jax.jit(jax.vmap(lambda s, k, pipe=pipe: jax.lax.scan(
         lambda c, kk: pipe.stages.sac_updates(c, kk), s, jax.random.split(k, a.iters))))
     programs[name] = f.lower(state, keys).compile()
+    if name == "static":
+      dots, dot_notes = jaxpr_dots(jax.make_jaxpr(f)(state, keys))
   sac_lib.update = original
   times = {k: [] for k in programs}
   for _ in range(a.repeats):
@@ -124,6 +215,9 @@ def main() -> None:
                                 + update_flops(o, act, hidden, cfg.sac.batch_size, False))
   flops_runtime = updates * update_flops(o, act, hidden, cfg.sac.batch_size, True)
   rate = matmul_rate(runs, cfg.sac.batch_size, hidden[0])
+  # The static program's own matmuls (shapes, contractions, counts from its jaxpr), alone.
+  dots_s = dots_alone_seconds(dots, a.repeats)
+  dots_flops = sum(dot_flops(d) * d["count"] for d in dots)
   out = {"env": a.env, "runs": runs, "updates_per_call": updates, "times_s": times,
          "best_s": {k: min(v) for k, v in times.items()},
          "median_s": {k: statistics.median(v) for k, v in times.items()},
@@ -133,6 +227,11 @@ def main() -> None:
          "gflops_static": flops_static / min(times["static"]) / 1e9,
          "gflops_runtime": flops_runtime / min(times["runtime"]) / 1e9,
          "matmul_gflops_same_shapes": rate,
+         "own_dots": {"distinct": len(dots), "executions": sum(d["count"] for d in dots),
+                      "gflop": dots_flops / 1e9, "alone_best_s": dots_s,
+                      "alone_gflops": dots_flops / dots_s / 1e9,
+                      "static_over_alone": min(times["static"]) / dots_s,
+                      "not_counted_exactly": dot_notes, "dots": dots},
          "config": dataclasses.asdict(cfg)}
   out.update(common.provenance())
   print(json.dumps({k: v for k, v in out.items() if k != "config"}, indent=1))
