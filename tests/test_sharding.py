@@ -65,11 +65,13 @@ GOAL_SAC = tiny(None, env=GOAL_ENV, total_steps=456, log_every=100, eval_every=1
 def _subprocess(script: str, *, x64: bool, devices: int, timeout: int,
                 extra_env: dict | None = None) -> dict:
   """Runs `script` in a fresh Python with `devices` CPU devices; returns its last JSON line."""
-  # XLA's default flags, not the suite's fast-compile ones (tests/conftest.py): the seed
-  # check's tolerances are the rounding of the 2- vs 8-seed programs as XLA optimizes them
-  # (<= 2.4e-7 relative); compiled without LLVM's passes they differed by up to 3e-4.
+  # XLA's default flags, not the suite's fast-compile ones (the script imports conftest,
+  # which would add them unless SWIL_TEST_XLA_OPT=1): the seed check's tolerances are the
+  # rounding of the 2- vs 8-seed programs as XLA optimizes them (<= 2.4e-7 relative);
+  # compiled without LLVM's passes they differed by up to 3.3e-4.
   env = {k: v for k, v in os.environ.items() if not k.startswith(("XLA_", "JAX_"))}
   env.update(JAX_PLATFORMS="cpu", XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}",
+             SWIL_TEST_XLA_OPT="1",
              JAX_ENABLE_X64="1" if x64 else "0", **JAX_CACHE_ENV, **(extra_env or {}))
   try:
     p = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
