@@ -67,11 +67,13 @@ TINY_SAC = TrainConfig(
 # programs or a trained run directory and so run on one worker, in this order.
 XDIST_GROUPS = {"test_policy": "tiny_sac", "test_render": "tiny_sac",
                 "test_trace_count": "tiny_sac"}
-# The groups that take longest (measured: experiments/results/suite_durations_cpu.txt) go to
-# the workers first, so that no worker is left with a long file at the end; the rest
-# follow in file order.
-HEAVY_FIRST = ("test_reliability", "test_sharding", "test_learning_check", "test_arms",
-               "test_train", "tiny_sac", "test_rollout")
+# The groups in order of their measured time (experiments/results/suite_durations_cpu.txt,
+# summed per group), longest first: each idle worker takes the longest group left, so the
+# two finish within about one short group of each other; the rest follow in file order.
+HEAVY_FIRST = ("test_reliability", "test_arms", "tiny_sac", "test_sharding", "test_rollout",
+               "test_learning_check", "test_swil_options", "test_behaviour", "test_sac",
+               "test_bc", "test_reward", "test_baselines", "test_data", "test_train",
+               "test_lock", "test_ppo", "test_noise")
 
 
 def pytest_collection_modifyitems(config, items):

@@ -19,11 +19,16 @@ presets.PRESETS["max-sw"], the settings those numbers were measured with.)
 SWIL's own check (`probe.swil_check_config`: `--preset probe` with 128 x 128 SAC nets, 9000
 env steps, the Kantorovich-potential reward on the state space): SWIL reaches SWIL_CHECK,
 and the same run with its reward zeroed or sign-flipped does not (the three arms as one
-vmapped program). Measured (CPU, 2 seeds, `python experiments/probe_check.py
---one-program`, XLA's default flags): 0.98 / 0.94; zeroed 0.27 / 0.01, flipped 0.02 / 0.02;
-under the suite's flags (tests/conftest.py: no LLVM optimization passes, which changes the
-rounding and so the runs) 0.83 / 0.94; zeroed 0.38 / 0.01, flipped 0.02 / 0.02.
+vmapped program, through the CLI's --controls). Measured (CPU, 2 seeds, XLA's default flags,
+the same program as `python experiments/probe_check.py --one-program`): 0.98 / 0.94; zeroed
+0.27 / 0.01, flipped 0.02 / 0.02.
 """
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -70,17 +75,30 @@ def test_swil_passes_the_check(goal_demos):
   assert norm.mean() >= CHECK, norm
 
 
-ARMS = {"swil": 1.0, "zeroed": 0.0, "flipped": -1.0}
+ARMS = {"swil": "swil", "zeroed": "zero", "flipped": "flipped"}   # ours: summary.json's
 
 
 @pytest.fixture(scope="module")
-def swil_check_arms(goal_demos) -> dict[str, np.ndarray]:
-  """SWIL's check and its two controls in ONE program (train(reward_factors=...)): the same
-  2 seeds per arm, the reward as configured, zeroed and sign-flipped; {arm: [2] normalized}."""
-  r = train.train(probe.swil_check_config(goal_demos), seeds=2,
-                  reward_factors=tuple(ARMS.values()))
-  assert r.normalized_return is not None and r.normalized_return.shape == (2 * len(ARMS),)
-  return {arm: r.normalized_return[2 * a: 2 * a + 2] for a, arm in enumerate(ARMS)}
+def swil_check_arms(goal_demos, tmp_path_factory) -> dict[str, np.ndarray]:
+  """SWIL's check and its two controls in ONE program, as a user runs it: `python -m
+  swil_jax.train --config <probe.swil_check_config> --controls zero,flipped --seeds 2` (the
+  same 2 seeds per arm, the reward as configured, zeroed and sign-flipped); {arm: [2]
+  normalized} from its summary.json. A subprocess with XLA's default flags: this check is
+  9000 env steps of 6 runs, so run time dominates it, and the suite's fast-compile flags
+  (tests/conftest.py) run it slower; the figures in the module docstring are these flags'."""
+  tmp = tmp_path_factory.mktemp("swil_check")
+  cfg_file = tmp / "check.json"
+  cfg_file.write_text(json.dumps(dataclasses.asdict(probe.swil_check_config(goal_demos))))
+  env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+  env.update(JAX_PLATFORMS="cpu", SWIL_TEST_XLA_OPT="1")
+  p = subprocess.run([sys.executable, "-m", "swil_jax.train", "--config", str(cfg_file),
+                      "--controls", "zero,flipped", "--seeds", "2", "--out", str(tmp / "run"),
+                      "--no-progress"], capture_output=True, text=True, timeout=900, env=env)
+  assert p.returncode == 0, p.stderr[-3000:]
+  arms = json.loads((tmp / "run" / "summary.json").read_text())["arms"]
+  assert list(arms) == list(ARMS.values()), list(arms)
+  return {name: np.asarray(arms[ours]["normalized_return_per_seed"])
+          for name, ours in ARMS.items()}
 
 
 def test_swil_potential_reward_passes_its_check(swil_check_arms):
