@@ -18,7 +18,7 @@ times, each as one jitted, vmapped (runs = arms x seeds) `lax.scan`, on the same
 Each sub-program is compiled first (compile time reported), then run `--repeats`
 times; the figure is the best time per env step of one run (all runs together / runs).
 Shares are of the chunk's time per env step; the evaluation is amortised over
-eval_every env steps. Writes experiments/results/profile_step_<env>_<platform>.json
+eval_every env steps. Writes experiments/results/profile_step_<env>_<platform>[_only-<programs>].json
 with device, versions and config.
 """
 import argparse
@@ -132,7 +132,7 @@ def main() -> None:
     print(f"{name:10s} compile {c:6.1f}s  {best:7.3f}s for {env_steps} env steps x {runs} runs"
           f" -> {env_steps * runs / best:8.0f} env steps/s (all runs)", flush=True)
   if only and "chunk" not in only:
-    return
+    return _write(out, a, cfg, factors)
   # The learner's chunk (shortened to the periods of `iters` iterations).
   short = dataclasses.replace(cfg, log_every=periods * sizes.iters_per_period * e)
   cpipe = offpolicy.make_train(short, env, env, imit)
@@ -144,7 +144,7 @@ def main() -> None:
   print(f"{'chunk':10s} compile {c:6.1f}s  {best:7.3f}s for {n} env steps x {runs} runs -> "
         f"{n * runs / best:8.0f} env steps/s (all runs)", flush=True)
   if only:
-    return
+    return _write(out, a, cfg, factors)
   ev = jax.jit(jax.vmap(pipe.evaluate))
   c, best, _ = timed(ev, state, ekeys, repeats=max(1, a.repeats - 1))
   out["programs"]["evaluate"] = {"compile_s": c, "run_s": best,
@@ -166,14 +166,22 @@ def main() -> None:
                                               - per["disc"]) / total,
   }
   out["check_wall_estimate_s"] = total * cfg.total_steps
+  for k, v in out["share_of_chunk_plus_eval"].items():
+    print(f"  {k:40s} {100 * v:5.1f} %")
+  print(f"  the check's {cfg.total_steps} steps would take ~{out['check_wall_estimate_s']:.0f} s")
+  _write(out, a, cfg, factors)
+
+
+def _write(out: dict, a, cfg, factors) -> None:
+  """The JSON of what was timed (with --only: those programs, named under "only")."""
+  out["only"] = a.only.split(",") if a.only else None
   out["config"] = dataclasses.asdict(cfg)
   out["reward_factors"] = factors
   out.update(common.provenance())
   out["versions"].update(versions())
-  for k, v in out["share_of_chunk_plus_eval"].items():
-    print(f"  {k:40s} {100 * v:5.1f} %")
-  print(f"  the check's {cfg.total_steps} steps would take ~{out['check_wall_estimate_s']:.0f} s")
-  path = Path(a.results) / f"profile_step_{a.env}_{jax.devices()[0].platform}{a.tag}.json"
+  only = "_only-" + a.only.replace(",", "-") if a.only else ""
+  path = (Path(a.results)
+          / f"profile_step_{a.env}_{jax.devices()[0].platform}{a.tag}{only}.json")
   path.parent.mkdir(parents=True, exist_ok=True)
   fileio.atomic_write(path, json.dumps(out, indent=2))
   print(f"wrote {path}")
