@@ -90,7 +90,7 @@ def swil_check_arms(goal_demos, tmp_path_factory) -> dict[str, np.ndarray]:
   cfg_file = tmp / "check.json"
   cfg_file.write_text(json.dumps(dataclasses.asdict(probe.swil_check_config(goal_demos))))
   env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-  env.update(JAX_PLATFORMS="cpu", SWIL_TEST_XLA_OPT="1")
+  env.update(JAX_PLATFORMS="cpu")
   p = subprocess.run([sys.executable, "-m", "swil_jax.train", "--config", str(cfg_file),
                       "--controls", "zero,flipped", "--seeds", "2", "--out", str(tmp / "run"),
                       "--no-progress"], capture_output=True, text=True, timeout=900, env=env)
