@@ -96,6 +96,12 @@ VARIANTS = {
     "authors-potential-std": {"disc": {"bounded": False},
                               "reward": {"form": "potential", "standardize": True,
                                          "atom_weight": "unit"}},
+    # The reward of the README's main job (presets.PRESETS["probe"]: the potential on the
+    # state space X = S, standardized, unbounded slices, unit weights) at the check's sizes
+    # and projection-net schedule (the probe's update_every 4 is for its 4 envs).
+    "probe-reward": {"disc": {"bounded": False},
+                     "reward": {"form": "potential", "space": "s", "standardize": True,
+                                "atom_weight": "unit"}},
     # SAC on the ground-truth env reward as its own program (the check's "sac" arm puts it
     # in SWIL's program): what this budget allows at best. Its cells were run with the
     # max-sw preset's fields pinned and the authors' SAC (it reads no SWIL field).
