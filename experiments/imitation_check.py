@@ -66,6 +66,11 @@ FACTORS = {
     "absorbing": {"reward": {"absorbing": True}},
     "standardize": {"reward": {"standardize": True}},
     "10-slices": {"disc": {"num_slices": 10}},
+    # A regularized projection net (GAIL-SN's and DAC's remedies for a discriminator that
+    # separates the two measures: with one bounded slice, sw2_atoms near its maximum 4 means
+    # g puts every policy sample at one end and the reward stops varying with x).
+    "spectral-norm": {"disc": {"spectral_norm": True}},
+    "gp-10": {"disc": {"gradient_penalty": 10.0}},
 }
 # The SWIL configurations of the ablation table, from the authors' pipeline
 # (presets.PRESETS["authors"]) with the changes named.
