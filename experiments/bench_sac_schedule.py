@@ -72,7 +72,7 @@ def matmul_rate(runs: int, batch: int, width: int, reps: int = 200) -> float:
     return jax.lax.scan(body, x, None, length=reps)[0]
   g = jax.jit(f).lower(x, w).compile()
   g(x, w).block_until_ready()
-  best = min(_time(lambda: g(x, w).block_until_ready()) for _ in range(3))
+  best = min(wall_seconds(lambda: g(x, w).block_until_ready()) for _ in range(3))
   return 2 * runs * batch * width * width * 8 * reps / best / 1e9
 
 
@@ -134,10 +134,13 @@ def dot_flops(d: dict) -> int:
   return 2 * out * contracted
 
 
-def dots_alone_seconds(dots: list[dict], repeats: int) -> float:
-  """Best wall time of running exactly `dots` (each its `count` times) and nothing else:
-  one program, each distinct dot in its own scan, each execution depending on the previous
-  one through a scalar added to the smaller operand (so none is hoisted or removed)."""
+def dots_alone_program(dots: list[dict]):
+  """A zero-argument function that runs exactly `dots` (each its `count` times) and nothing
+  else, compiled and warmed up: one program, each distinct dot in its own scan, each
+  execution depending on the previous one through a scalar added to the smaller operand
+  (so none is hoisted or removed). Dots with no FLOPs (a zero-size dimension: MJX's empty
+  contact or constraint sets) are left out."""
+  dots = [d for d in dots if dot_flops(d) > 0]
   operands = []
   for i, d in enumerate(dots):
     k1, k2 = jax.random.split(jax.random.key(i))
@@ -159,10 +162,16 @@ def dots_alone_seconds(dots: list[dict], repeats: int) -> float:
     return total
   f = jax.jit(run).lower(operands).compile()
   f(operands).block_until_ready()
-  return min(_time(lambda: f(operands).block_until_ready()) for _ in range(repeats))
+  return lambda: f(operands).block_until_ready()
 
 
-def _time(fn) -> float:
+def dots_alone_seconds(dots: list[dict], repeats: int) -> float:
+  """Best wall time over `repeats` calls of `dots_alone_program(dots)`."""
+  run = dots_alone_program(dots)
+  return min(wall_seconds(run) for _ in range(repeats))
+
+
+def wall_seconds(fn) -> float:
   t0 = time.perf_counter()
   fn()
   return time.perf_counter() - t0
@@ -204,7 +213,7 @@ def main() -> None:
   times = {k: [] for k in programs}
   for _ in range(a.repeats):
     for name, c in programs.items():
-      times[name].append(_time(lambda c=c: jax.block_until_ready(c(state, keys))))
+      times[name].append(wall_seconds(lambda c=c: jax.block_until_ready(c(state, keys))))
   outs = {k: c(state, keys)[0].sac for k, c in programs.items()}
   diff = max(float(jnp.max(jnp.abs(x.astype(jnp.float32) - y.astype(jnp.float32))))
              for x, y in zip(jax.tree.leaves(outs["static"]), jax.tree.leaves(outs["runtime"])))

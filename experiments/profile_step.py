@@ -15,6 +15,13 @@ times, each as one jitted, vmapped (runs = arms x seeds) `lax.scan`, on the same
   chunk      : the learner's compiled chunk (periods of iterations + disc updates)
   evaluate   : one evaluation (eval_episodes deterministic episodes per run)
 
+`--own-dots`: the bound of "the same matmuls" for the whole chunk: every dot_general of the
+compiled chunk (physics, reward, replay, SAC and projection-net updates), read from its
+jaxpr with shapes, contractions and execution counts (bench_sac_schedule.jaxpr_dots), run
+alone in one program (bench_sac_schedule.dots_alone_program), the two timed interleaved
+`--repeats` times (best of each); `chunk_over_own_dots` is the chunk's time over theirs. A while loop's body is counted once (MJX's solver loops run more
+iterations), which undercounts the dots and so overstates the ratio.
+
 Each sub-program is compiled first (compile time reported), then run `--repeats`
 times; the figure is the best time per env step of one run (all runs together / runs).
 Shares are of the chunk's time per env step; the evaluation is amortised over
@@ -27,6 +34,7 @@ import json
 import time
 from pathlib import Path
 
+import bench_sac_schedule
 import common
 import imitation_check
 import jax
@@ -70,6 +78,8 @@ def main() -> None:
                  help="comma-separated sub-programs to time (default all); writes no JSON")
   p.add_argument("--override", default="{}",
                  help='JSON dict merged into the config, e.g. \'{"buffer_size": 10000}\'')
+  p.add_argument("--own-dots", action="store_true",
+                 help="also time the chunk's own dot_generals alone (see above)")
   p.add_argument("--tag", default="", help="suffix of the JSON name (e.g. a variant)")
   p.add_argument("--results", default="experiments/results")
   a = p.parse_args()
@@ -143,6 +153,25 @@ def main() -> None:
                               "env_steps_per_s_all_runs": n * runs / best}
   print(f"{'chunk':10s} compile {c:6.1f}s  {best:7.3f}s for {n} env steps x {runs} runs -> "
         f"{n * runs / best:8.0f} env steps/s (all runs)", flush=True)
+  if a.own_dots:   # the chunk and its own dots alone, timed interleaved (a shared machine)
+    dots, notes = bench_sac_schedule.jaxpr_dots(jax.make_jaxpr(chunk)(state, expert))
+    run_dots = bench_sac_schedule.dots_alone_program(dots)
+    run_chunk = chunk.lower(state, expert).compile()
+    times = {"chunk": [], "own_dots": []}
+    for _ in range(a.repeats):
+      times["chunk"].append(bench_sac_schedule.wall_seconds(
+          lambda: jax.block_until_ready(run_chunk(state, expert))))
+      times["own_dots"].append(bench_sac_schedule.wall_seconds(run_dots))
+    c_s, d_s = min(times["chunk"]), min(times["own_dots"])
+    gflop = sum(bench_sac_schedule.dot_flops(d) * d["count"] for d in dots) / 1e9
+    out["chunk_own_dots"] = {"distinct": len(dots), "executions": sum(d["count"] for d in dots),
+                             "gflop": gflop, "times_s": times, "alone_best_s": d_s,
+                             "alone_gflops": gflop / d_s, "chunk_best_s": c_s,
+                             "chunk_gflops": gflop / c_s, "chunk_over_own_dots": c_s / d_s,
+                             "not_counted_exactly": notes, "dots": dots}
+    print(f"own dots  {len(dots)} distinct, {gflop:.2f} GFLOP: alone {d_s:.3f}s "
+          f"({gflop / d_s:.1f} GFLOP/s); the chunk {c_s:.3f}s = {c_s / d_s:.2f}x, interleaved, "
+          f"best of {a.repeats} (counted once in: {notes})", flush=True)
   if only:
     return _write(out, a, cfg, factors)
   ev = jax.jit(jax.vmap(pipe.evaluate))
