@@ -81,8 +81,14 @@ def main() -> None:
   p.add_argument("--work", default="runs/bench_check_commits")
   p.add_argument("--collect", action="store_true",
                  help="do not run: read the runs already under --work")
+  p.add_argument("--extra", action="append", default=[],
+                 help="with --collect: also read <work>/runs_LABEL (a run made by hand, "
+                      "e.g. under other XLA flags; say how in --note) and compare it to old")
+  p.add_argument("--note", default="", help="how the runs were made, kept in the JSON")
   p.add_argument("--results", default="experiments/results")
   a = p.parse_args()
+  if a.extra and not a.collect:
+    p.error("--extra reads runs made by hand: use it with --collect")
   work = Path(a.work).resolve()
   work.mkdir(parents=True, exist_ok=True)
   revs = {"old": rev_parse(a.old), "new": rev_parse(a.new)}
@@ -91,10 +97,14 @@ def main() -> None:
       print(f"{label} {rev}: {run_commit(label, rev, a, work):.0f} s", flush=True)
   out = {"env": a.env, "arms": a.arms, "steps": a.steps, "commits": revs,
          "runs": {label: collect(label, work) for label in revs}}
-  o, n = out["runs"]["old"], out["runs"]["new"]
-  out["new_over_old"] = {
-      k: n[k] / o[k] for k in ("wall_s", "train_seconds", "chunk_median_s")
-      if o[k] and n[k]}
+  for label in a.extra:
+    out["runs"][label] = collect(label, work)
+  o = out["runs"]["old"]
+  for label in ("new", *a.extra):
+    n = out["runs"][label]
+    out[f"{label}_over_old"] = {k: n[k] / o[k] for k in ("wall_s", "train_seconds",
+                                                           "chunk_median_s") if o[k] and n[k]}
+  out["note"] = a.note
   out.update(common.provenance())
   print(json.dumps({k: v for k, v in out.items() if k != "versions"}, indent=1))
   path = Path(a.results) / f"bench_check_commits_{a.env}_{jax.devices()[0].platform}.json"

@@ -33,6 +33,10 @@ reachable; at the cpu preset's budget (UTD 0.25, 256 x 256 nets, 150k steps: unt
 cells) it reached 0.19 and no configuration could pass. Normalized return = eval return / the
 demo's return (2900.7 for hopper).
 
+On a CPU the cores run as separate XLA host devices of one thread each, the runs sharded
+over them (`--cpu-devices`, swil_jax/cpu_devices.py: ~2x faster per chunk on this 2-core
+machine; the same maths, other float rounding).
+
 Writes, per (variant, arm), a cell JSON + run dir under experiments/results/imitation/
 (skipped when it exists, so an interrupted check resumes); per variant with all three
 arms `experiments/results/imitation_check_<env>_<platform>[_<variant>].json` (the
@@ -42,6 +46,7 @@ Pass criteria: swil mean normalized >= 0.70 and both controls <= 0.40.
 """
 import argparse
 import dataclasses
+import math
 import json
 import re
 import time
@@ -49,7 +54,7 @@ from pathlib import Path
 from typing import Optional
 
 import common
-from swil_jax import config, fileio, presets
+from swil_jax import config, cpu_devices, fileio, presets
 from swil_jax import demos as demos_lib
 import jax
 import numpy as np
@@ -656,12 +661,16 @@ def main() -> None:
   p.add_argument("--one-program", action=argparse.BooleanOptionalAction, default=True,
                  help="run a SWIL variant's arms in one train() call (reward_factors), "
                       "vmapped with the same seeds; other algorithms run arm by arm")
+  p.add_argument("--cpu-devices", type=int, default=None,
+                 help="on a CPU: split the cores into this many XLA host devices of one "
+                      "thread each, the runs sharded over them (swil_jax/cpu_devices.py; "
+                      "default: the most cores that divide every program's runs; 1: one "
+                      "device on all cores)")
   a = p.parse_args()
   if a.steps is None:
     a.steps = ENV_STEPS.get(a.env, DEFAULT_STEPS)
   root = Path(a.results)
   cells = root / "imitation"
-  platform = jax.devices()[0].platform
   variants = a.variants.split(",")
   for v in variants:
     if v not in VARIANTS:
@@ -672,6 +681,18 @@ def main() -> None:
       arm_factor(arm)
     except ValueError as e:
       p.error(str(e))
+  if a.cpu_devices is not None and a.cpu_devices < 1:
+    p.error(f"--cpu-devices must be >= 1, got {a.cpu_devices}")
+  if not a.render_only:   # before jax's backend starts: XLA reads its flags once
+    runs = [a.seeds * (len(arms) if a.one_program
+                       and variant_config(a.env, v, "swil", a).algo == "swil" else 1)
+            for v in variants]
+    n = a.cpu_devices or cpu_devices.devices_for(math.gcd(*runs), cpu_devices.cores())
+    if any(r % n for r in runs):
+      p.error(f"--cpu-devices {n} does not divide the runs of every program ({runs})")
+    cpu_devices.split_cores(n)
+  platform = jax.devices()[0].platform
+  print(f"devices: {len(jax.devices())} x {jax.devices()[0].device_kind}", flush=True)
   t0 = time.time()
   if not a.render_only:
     for v in variants:

@@ -1,0 +1,54 @@
+"""swil_jax/cpu_devices.py: how many host devices, and the XLA flags that make them."""
+import os
+import subprocess
+import sys
+
+import pytest
+
+from swil_jax import cpu_devices
+
+
+@pytest.mark.parametrize("runs, cores, expected", [
+    (8, 2, 2), (6, 2, 2), (3, 2, 1), (1, 16, 1), (6, 4, 3), (12, 16, 12), (7, 7, 7),
+    (10, 4, 2), (2, 1, 1)])
+def test_devices_for_is_the_largest_count_up_to_the_cores_that_divides_the_runs(
+    runs, cores, expected):
+  assert cpu_devices.devices_for(runs, cores) == expected
+
+
+def test_devices_for_rejects_zero():
+  with pytest.raises(ValueError, match="runs=0"):
+    cpu_devices.devices_for(0, 2)
+
+
+def _devices_after(code: str, xla_flags: str) -> list[str]:
+  """Runs `code` (which ends by printing) in a fresh Python with XLA_FLAGS set."""
+  env = dict(os.environ, XLA_FLAGS=xla_flags, JAX_PLATFORMS="cpu")
+  out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                       check=True)
+  return out.stdout.split()
+
+
+SPLIT = ("from swil_jax import cpu_devices; import os, jax; ok = cpu_devices.split_cores(2); "
+         "print(ok, jax.device_count(), os.environ['XLA_FLAGS'].replace(' ', ','))")
+
+
+def test_split_cores_makes_that_many_devices_before_the_backend_starts():
+  ok, count, flags = _devices_after(SPLIT, "--xla_backend_optimization_level=0")
+  assert (ok, count) == ("True", "2")
+  # the caller's flags are kept, the two are added
+  assert flags.split(",") == ["--xla_backend_optimization_level=0",
+                              "--xla_force_host_platform_device_count=2",
+                              "--xla_cpu_multi_thread_eigen=false"]
+
+
+def test_split_cores_leaves_a_device_count_the_caller_set():
+  ok, count, _ = _devices_after(SPLIT, "--xla_force_host_platform_device_count=3")
+  assert (ok, count) == ("False", "3")
+
+
+def test_split_cores_after_the_backend_started_changes_nothing():
+  code = ("from swil_jax import cpu_devices; import os, jax; jax.devices(); "
+          "ok = cpu_devices.split_cores(2); print(ok, jax.device_count(), "
+          "'--xla_force_host_platform_device_count' in os.environ.get('XLA_FLAGS', ''))")
+  assert _devices_after(code, "") == ["False", "1", "False"]
