@@ -30,7 +30,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("rewards", ("rewards.swil", "rewards.baselines")),
     ("reward registry", ("rewards.registry",)),
     ("learners", ("learners", "learners.offpolicy", "learners.ppo", "learners.bc")),
-    ("placement", ("sharding",)),
+    ("placement", ("sharding", "cpu_devices")),
     ("host I/O", ("checkpoint", "runlog", "runlock", "preempt", "policy", "plot", "render",
                   "importers", "brax_compat")),
     ("top", ("train",)),
