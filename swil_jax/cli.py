@@ -15,6 +15,7 @@ from typing import Any, Optional, Sequence
 
 from swil_jax import config as config_lib
 from swil_jax import configdocs
+from swil_jax import cpu_devices
 from swil_jax import preempt
 from swil_jax import sharding
 from swil_jax import train as train_lib
@@ -105,6 +106,12 @@ def build_parser() -> argparse.ArgumentParser:
                       " or a comma-separated list of zero, flipped, sac (SAC on the env's own "
                       "reward). Every per-seed figure then has one row per arm and seed; the "
                       "summary and swil_jax.plot show each arm; --resume keeps them")
+  p.add_argument("--cpu-devices", type=int, default=None, metavar="N", dest="cpu_devices",
+                 help="on a CPU: the cores as N XLA host devices of one thread each, the "
+                      "runs (seeds x arms) sharded over them (swil_jax/cpu_devices.py: ~2x "
+                      "faster per chunk on 2 cores for the imitation check's small nets; the "
+                      "same maths, other float rounding); N must divide the runs. Default: one "
+                      "device on all cores")
   p.add_argument("--out", default=None, metavar="DIR", help="run directory")
   p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
   p.add_argument("--config", default=None, metavar="FILE",
@@ -121,7 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 # Flags that are not config fields (config flags are only in the namespace when given).
 _CLI_ONLY = ("preset", "seeds", "out", "resume", "config", "wandb", "no_progress", "distributed",
-             "controls")
+             "controls", "cpu_devices")
 
 
 def config_from_args(ns: argparse.Namespace) -> TrainConfig:
@@ -143,6 +150,19 @@ def config_from_args(ns: argparse.Namespace) -> TrainConfig:
   return config_from_dict(_merge(merged, explicit))
 
 
+
+
+def use_cpu_devices(n: int, runs: int) -> None:
+  """--cpu-devices: n host devices of one thread each, before jax's backend starts."""
+  if n < 1 or runs % n:
+    raise ConfigError(f"--cpu-devices {n} must be >= 1 and divide the runs (seeds x arms = "
+                      f"{runs})")
+  if not cpu_devices.split_cores(n) and n > 1:
+    import jax   # started already, or XLA_FLAGS names a count: fine where it is n
+    if jax.device_count() != n:
+      raise ConfigError(f"--cpu-devices {n}: this process already has {jax.device_count()} "
+                        "device(s) (jax started, or XLA_FLAGS sets "
+                        f"{cpu_devices.DEVICE_COUNT_FLAG})")
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -180,6 +200,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
       seeds, reward_factors, env_reward_factors = ns.seeds, None, None
       if ns.controls is not None:
         reward_factors, env_reward_factors = config_lib.control_arms(ns.controls)
+    if ns.cpu_devices is not None:
+      use_cpu_devices(ns.cpu_devices, seeds * len(reward_factors or [1]))
   except ConfigError as e:   # train() validates the config (a ConfigError exits 2 below)
     parser.exit(2, f"error: {e}\n")
   from swil_jax.checkpoint import CheckpointError, DiskFull

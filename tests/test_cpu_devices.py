@@ -1,8 +1,10 @@
 """swil_jax/cpu_devices.py: how many host devices, and the XLA flags that make them."""
+import json
 import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from swil_jax import cpu_devices
@@ -52,3 +54,25 @@ def test_split_cores_after_the_backend_started_changes_nothing():
           "ok = cpu_devices.split_cores(2); print(ok, jax.device_count(), "
           "'--xla_force_host_platform_device_count' in os.environ.get('XLA_FLAGS', ''))")
   assert _devices_after(code, "") == ["False", "1", "False"]
+
+
+def _cli_returns(tmp_path, *extra: str) -> list[float]:
+  """Per-seed eval returns printed by a tiny `--preset probe` run of the CLI (2 seeds)."""
+  out = tmp_path / ("run" + "".join(extra).replace("-", "_"))
+  p = subprocess.run([sys.executable, "-m", "swil_jax.train", "--preset", "probe", "--seeds", "2",
+                      "--total_steps", "300", "--eval_every", "300", "--log_every", "300",
+                      "--checkpoint_every", "0", "--no-progress", "--out", str(out), *extra],
+                     capture_output=True, text=True, timeout=600,
+                     env=dict(os.environ, JAX_PLATFORMS="cpu"))
+  assert p.returncode == 0, p.stderr[-3000:]
+  return json.loads(p.stdout.strip().splitlines()[-1])["eval_return_mean_per_seed"]
+
+
+def test_cli_cpu_devices_2_gives_the_one_device_results_to_rounding(tmp_path):
+  one = _cli_returns(tmp_path)
+  two = _cli_returns(tmp_path, "--cpu-devices", "2")
+  assert len(two) == 2
+  # The same seeds' computation on two single-threaded devices: other float rounding only
+  # (measured 5e-5 relative after these ~44 SAC updates; rounding differences grow with
+  # training: 5% after 800 env steps).
+  np.testing.assert_allclose(two, one, rtol=1e-3)

@@ -104,6 +104,7 @@ BAD_ARGS = [
     (["--algo", "gail-ppo", "--ppo.clip_eps", "-1"], "ppo.clip_eps must be a positive number"),
     (["--algo", "bc", "--bc.num_steps", "0"], "bc.num_steps must be a positive integer"),
     (["--algo", "dac", "--baselines.pwil_beta", "0"], "baselines.pwil_beta must be a positive"),
+    (["--seeds", "2", "--cpu-devices", "3"], "--cpu-devices 3 must be >= 1 and divide the runs"),
 ]
 
 # The CLI's main() on each argument list, in ONE Python (one import of jax and brax instead
