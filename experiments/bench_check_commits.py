@@ -22,9 +22,6 @@ import time
 from pathlib import Path
 
 import common
-import jax
-
-from swil_jax import fileio
 
 # Runs a tree's experiments/ script against that tree's swil_jax, not this checkout's.
 _RUNNER = """import runpy, sys
@@ -105,11 +102,7 @@ def main() -> None:
     out[f"{label}_over_old"] = {k: n[k] / o[k] for k in ("wall_s", "train_seconds",
                                                            "chunk_median_s") if o[k] and n[k]}
   out["note"] = a.note
-  out.update(common.provenance())
-  print(json.dumps({k: v for k, v in out.items() if k != "versions"}, indent=1))
-  path = Path(a.results) / f"bench_check_commits_{a.env}_{jax.devices()[0].platform}.json"
-  fileio.atomic_write(path, json.dumps(out, indent=2))
-  print(f"wrote {path}")
+  common.write_benchmark(a.results, f"bench_check_commits_{a.env}", out, hide=("versions",))
 
 
 if __name__ == "__main__":

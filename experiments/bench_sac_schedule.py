@@ -27,10 +27,8 @@ Writes experiments/results/bench_sac_schedule_<env>_<platform>.json.
 """
 import argparse
 import dataclasses
-import json
 import statistics
 import time
-from pathlib import Path
 
 import common
 import imitation_check
@@ -38,7 +36,7 @@ import jax
 import jax.numpy as jnp
 
 from swil_jax import demos as demos_lib
-from swil_jax import fileio, rollout
+from swil_jax import rollout
 from swil_jax import sac as sac_lib
 from swil_jax.learners import offpolicy
 from swil_jax.pipeline import RunInit
@@ -242,11 +240,7 @@ def main() -> None:
                       "static_over_alone": min(times["static"]) / dots_s,
                       "not_counted_exactly": dot_notes, "dots": dots},
          "config": dataclasses.asdict(cfg)}
-  out.update(common.provenance())
-  print(json.dumps({k: v for k, v in out.items() if k != "config"}, indent=1))
-  path = Path(a.results) / f"bench_sac_schedule_{a.env}_{jax.devices()[0].platform}.json"
-  fileio.atomic_write(path, json.dumps(out, indent=2))
-  print(f"wrote {path}")
+  common.write_benchmark(a.results, f"bench_sac_schedule_{a.env}", out)
 
 
 if __name__ == "__main__":

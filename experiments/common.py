@@ -121,6 +121,19 @@ def run_cell(name: str, cfg: TrainConfig, *, seeds: int, results: Path,
   return record
 
 
+def write_benchmark(results: str | Path, stem: str, out: dict, *, hide: tuple = ("config",)
+                    ) -> Path:
+  """A benchmark's JSON: `out` with `provenance()` added, printed (less the `hide` keys) and
+  written to <results>/<stem>_<platform>.json."""
+  out = {**out, **provenance()}
+  print(json.dumps({k: v for k, v in out.items() if k not in hide}, indent=1))
+  path = Path(results) / f"{stem}_{jax.devices()[0].platform}.json"
+  path.parent.mkdir(parents=True, exist_ok=True)
+  fileio.atomic_write(path, json.dumps(out, indent=2))
+  print(f"wrote {path}")
+  return path
+
+
 def add_cell_flags(p: argparse.ArgumentParser, *, results: str, work: str) -> None:
   """The flags of every cell script: `run_cells` reads them."""
   p.add_argument("--seeds", type=int, default=5)
