@@ -137,12 +137,16 @@ def check_memory(cfg: TrainConfig, abstract_state: Any, *, runs: int, num_device
   fit on one device; returns the state's bytes per device.
 
   abstract_state: `jax.eval_shape` of the vmapped init (all `runs` runs: replay buffer,
-  params, optimizer states, env states), split evenly over `num_devices` devices.
+  params, optimizer states, env states), split evenly over `num_devices` devices. Host
+  devices (a CPU's, e.g. under --cpu-devices) share the host's memory: there the whole
+  state must fit in it.
   """
   from swil_jax.checkpoint import state_bytes
-  need = state_bytes(abstract_state) // max(1, num_devices)
+  total = state_bytes(abstract_state)
+  need = total // max(1, num_devices)
   have, what = device_memory_bytes(device)
-  if have is None or need <= have:
+  shared = what.startswith("the host's") and num_devices > 1
+  if have is None or (total if shared else need) <= have:
     return need
   replay = getattr(abstract_state, "replay", None)
   detail = ""
@@ -151,8 +155,10 @@ def check_memory(cfg: TrainConfig, abstract_state: Any, *, runs: int, num_device
     detail = (f", of which the replay buffers {_size(per_run * runs)} (buffer_size "
               f"{cfg.buffer_size} x {per_run // cfg.buffer_size} bytes per transition x "
               f"{runs} runs)")
+  needs = (f"{_size(total)} on the {num_devices} host devices together" if shared
+           else f"{_size(need)} per device")
   raise ConfigError(
-      f"the train state needs {_size(need)} per device{detail}, more than the "
+      f"the train state needs {needs}{detail}, more than the "
       f"{_size(have)} of {what}; lower --buffer_size (or --seeds / the arms)")
 
 

@@ -206,7 +206,24 @@ class _FakeDevice:
     return {"bytes_limit": self.limit}
 
 
-def test_memory_check_names_bytes_device_and_flag(goal_demos):
+class _HostDevice:
+  """A CPU device with 50 kB of host memory available (train.device_memory_bytes reads
+  /proc/meminfo for devices without memory stats: patched below)."""
+  device_kind = "cpu"
+
+  def memory_stats(self):
+    return None
+
+
+@pytest.fixture
+def small_host(monkeypatch):
+  real = train.device_memory_bytes
+  monkeypatch.setattr(train, "device_memory_bytes",
+                      lambda d: (50_000, "the host's available memory")
+                      if isinstance(d, _HostDevice) else real(d))
+
+
+def test_memory_check_names_bytes_device_and_flag(goal_demos, small_host):
   """check_memory sums the abstract state's bytes per device and refuses one that does
   not fit, naming the bytes, the device's memory and the flag."""
   cfg = tiny(goal_demos, env=GOAL_ENV, buffer_size=1000)
@@ -233,6 +250,14 @@ def test_memory_check_names_bytes_device_and_flag(goal_demos):
       "accelerator memory; lower --buffer_size (or --seeds / the arms)")
   have, what = train.device_memory_bytes(jax.devices("cpu")[0])   # the host's, on a CPU
   assert have > 10**8 and "host" in what
+  # Host devices share the host's memory: 3 of them need the whole 72 kB in it.
+  with pytest.raises(config_lib.ConfigError) as e:
+    train.check_memory(cfg, abstract, runs=3, num_devices=3, device=_HostDevice())
+  assert str(e.value).startswith(
+      "the train state needs 72.0 kB on the 3 host devices together, of which the replay "
+      "buffers 72.0 kB")
+  assert str(e.value).endswith("more than the 50.0 kB of the host's available memory; "
+                               "lower --buffer_size (or --seeds / the arms)")
 
 
 def test_oversized_buffer_is_refused_before_compiling(goal_demos, tmp_path):
