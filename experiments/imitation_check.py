@@ -681,16 +681,16 @@ def main() -> None:
       arm_factor(arm)
     except ValueError as e:
       p.error(str(e))
-  if a.cpu_devices is not None and a.cpu_devices < 1:
-    p.error(f"--cpu-devices must be >= 1, got {a.cpu_devices}")
   if not a.render_only:   # before jax's backend starts: XLA reads its flags once
-    runs = [a.seeds * (len(arms) if a.one_program
-                       and variant_config(a.env, v, "swil", a).algo == "swil" else 1)
-            for v in variants]
-    n = a.cpu_devices or cpu_devices.devices_for(math.gcd(*runs), cpu_devices.cores())
-    if any(r % n for r in runs):
-      p.error(f"--cpu-devices {n} does not divide the runs of every program ({runs})")
-    cpu_devices.split_cores(n)
+    # every program's runs split evenly <=> the device count divides their gcd
+    runs = math.gcd(*(a.seeds * (len(arms) if a.one_program
+                                 and variant_config(a.env, v, "swil", a).algo == "swil" else 1)
+                      for v in variants))
+    try:
+      cpu_devices.use(cpu_devices.devices_for(runs, cpu_devices.cores())
+                      if a.cpu_devices is None else a.cpu_devices, runs)
+    except ValueError as e:
+      p.error(str(e))
   platform = jax.devices()[0].platform
   print(f"devices: {len(jax.devices())} x {jax.devices()[0].device_kind}", flush=True)
   t0 = time.time()

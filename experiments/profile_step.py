@@ -19,8 +19,9 @@ times, each as one jitted, vmapped (runs = arms x seeds) `lax.scan`, on the same
 compiled chunk (physics, reward, replay, SAC and projection-net updates), read from its
 jaxpr with shapes, contractions and execution counts (bench_sac_schedule.jaxpr_dots), run
 alone in one program (bench_sac_schedule.dots_alone_program), the two timed interleaved
-`--repeats` times (best of each); `chunk_over_own_dots` is the chunk's time over theirs. A while loop's body is counted once (MJX's solver loops run more
-iterations), which undercounts the dots and so overstates the ratio.
+`--repeats` times (best of each); `chunk_over_own_dots` is the chunk's time over theirs. A
+while loop's body is counted once (MJX's solver loops run more iterations), which
+undercounts the dots and so overstates the ratio.
 
 Each sub-program is compiled first (compile time reported), then run `--repeats`
 times; the figure is the best time per env step of one run (all runs together / runs).

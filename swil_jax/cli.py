@@ -152,19 +152,6 @@ def config_from_args(ns: argparse.Namespace) -> TrainConfig:
 
 
 
-def use_cpu_devices(n: int, runs: int) -> None:
-  """--cpu-devices: n host devices of one thread each, before jax's backend starts."""
-  if n < 1 or runs % n:
-    raise ConfigError(f"--cpu-devices {n} must be >= 1 and divide the runs (seeds x arms = "
-                      f"{runs})")
-  if not cpu_devices.split_cores(n) and n > 1:
-    import jax   # started already, or XLA_FLAGS names a count: fine where it is n
-    if jax.device_count() != n:
-      raise ConfigError(f"--cpu-devices {n}: this process already has {jax.device_count()} "
-                        "device(s) (jax started, or XLA_FLAGS sets "
-                        f"{cpu_devices.DEVICE_COUNT_FLAG})")
-
-
 def main(argv: Optional[Sequence[str]] = None) -> int:
   parser = build_parser()
   ns = parser.parse_args(argv)
@@ -201,7 +188,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
       if ns.controls is not None:
         reward_factors, env_reward_factors = config_lib.control_arms(ns.controls)
     if ns.cpu_devices is not None:
-      use_cpu_devices(ns.cpu_devices, seeds * len(reward_factors or [1]))
+      try:
+        cpu_devices.use(ns.cpu_devices, seeds * len(reward_factors or [1]))
+      except ValueError as e:
+        raise ConfigError(str(e))
   except ConfigError as e:   # train() validates the config (a ConfigError exits 2 below)
     parser.exit(2, f"error: {e}\n")
   from swil_jax.checkpoint import CheckpointError, DiskFull

@@ -54,3 +54,18 @@ def split_cores(n: int) -> bool:
     return False
   os.environ["XLA_FLAGS"] = f"{flags} {DEVICE_COUNT_FLAG}={n} {ONE_THREAD_FLAG}".strip()
   return True
+
+
+def use(n: int, runs: int) -> None:
+  """n host devices of one thread each for a program of `runs` vmapped runs, set before
+  jax's backend starts; ValueError (before anything compiles) when n < 1, when n does not
+  divide the runs (the seed layout splits them evenly), or when the process already has
+  another device count (jax started, or XLA_FLAGS names one)."""
+  if n < 1 or runs % n:
+    raise ValueError(f"--cpu-devices {n} must be >= 1 and divide the runs (seeds x arms = "
+                     f"{runs})")
+  if not split_cores(n) and n > 1:
+    import jax   # started already, or XLA_FLAGS names a count: fine where it is n
+    if jax.device_count() != n:
+      raise ValueError(f"--cpu-devices {n}: this process already has {jax.device_count()} "
+                       f"device(s) (jax started, or XLA_FLAGS sets {DEVICE_COUNT_FLAG})")
