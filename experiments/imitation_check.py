@@ -578,14 +578,28 @@ def render_check_table(results_root: Path) -> str:
   return text
 
 
+def demo_reward_per_step(cells: Path, env: str) -> Optional[float]:
+  """The demos' env reward per step (their return / their mean episode length), from a
+  cell of `env` with a behaviour figure; None if no cell has one."""
+  for p in sorted(cells.glob(f"{env}_*.json")):
+    r = json.loads(p.read_text())
+    length = (r.get("behaviour") or {}).get("demos", {}).get("length_mean")
+    if length:
+      return r["expert_return"] / length
+  return None
+
+
 def render_table(results_root: Path, cells: Path, env: str) -> str:
-  lines = ["# SWIL imitation ablation (hopper, CPU benchmark)", "",
+  per_step = demo_reward_per_step(cells, env)
+  demo_r = f"the expert's demos: {per_step:.2f} per step" if per_step is not None else (
+      "the demos' per-step reward: no behaviour figure yet")
+  lines = [f"# SWIL imitation ablation ({env}, CPU benchmark)", "",
            "Made by `python experiments/imitation_check.py` (see its docstring for the "
            "benchmark). Each row changes one factor of the authors' pipeline "
            "(`--preset authors`) at the cpu preset's sizes and the row's UTD; final normalized return "
            "per seed (eval / demo return), the best eval seen, and the controls where run.", "",
            "`train r/step`: the ground-truth env reward per step of the (stochastic) "
-           "training policy over the last 4k steps (the expert's demos: 2.90 per step); a "
+           f"training policy over the last 4k steps ({demo_r}); a "
            "value near it with a low eval return means a gait like the expert's that falls.",
            "",
            "`sac-env-reward` is not imitation: SAC (the authors' SAC settings) on the env's own "
