@@ -123,7 +123,7 @@ VARIANTS = {
     # the demo, no env steps but its evaluations). Only the "swil" arm (the algorithm as
     # configured) means anything for them.
     **{f"baseline-{algo}": {"_from": "cpu", "algo": algo}
-       for algo in ("bc", "gail", "gail-sn", "dac", "airl", "pwil")},
+       for algo in ("bc", "gail", "gail-sn", "dac", "airl", "pwil", "gail-ppo")},
     # The max-sw preset (max-SW loss, 10 unbounded slices, nearest rule, unit weights,
     # standardized, relabelled per batch, alpha lr 3e-4, no policy delay): the cpu preset +
     # presets.PRESETS["max-sw"]; it differs from the defaults (authors-unit-weight) in all
