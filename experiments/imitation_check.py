@@ -76,6 +76,9 @@ FACTORS = {
     # g puts every policy sample at one end and the reward stops varying with x).
     "spectral-norm": {"disc": {"spectral_norm": True}},
     "gp-10": {"disc": {"gradient_penalty": 10.0}},
+    # g's inputs standardized by the demos' feature mean and std (halfcheetah's demo
+    # velocities reach 27, humanoid's features 118: a tanh first layer saturates on them).
+    "normalize-features": {"reward": {"normalize_features": True}},
 }
 # The SWIL configurations of the ablation table, from the authors' pipeline
 # (presets.PRESETS["authors"]) with the changes named.

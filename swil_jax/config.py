@@ -302,6 +302,13 @@ class RewardConfig:
   # ended at 257, 2111, 1074: too noisy to pick a default.
   offset: float = _opt(0.0, "added to every SWIL reward (after reward.scale), per env step: "
                        "> 0 is a survival bonus")
+  normalize_features: bool = _opt(False, "standardize every feature of X by the demos' own "
+                                  "mean and std (fixed at init; a feature the demos hold "
+                                  "constant keeps unit scale) before the projection net, so "
+                                  "its first layer sees inputs of unit scale whatever the "
+                                  "env's units (halfcheetah's demo velocities reach 27, "
+                                  "humanoid's features 118); an affine change of the net's "
+                                  "input, the same function class")
   standardize: bool = _opt(False, "measure each slice in units of its (pooled policy + "
                            "expert) atom std, so the reward does not grow with the projection "
                            "net's weights (the max-SW loss is unbounded); off by default, as "

@@ -454,3 +454,51 @@ def test_authors_preset_and_alpha_lr_none_from_json():
   import json, dataclasses as dc
   again = config_lib.config_from_dict(json.loads(json.dumps(dc.asdict(cfg))))
   assert again == cfg
+
+
+# ----------------------------------------------------------------------------- reward.normalize_features
+
+def test_demo_feature_norm_is_numpy_mean_and_std_with_constant_features_unscaled():
+  x = np.random.default_rng(0).normal(3.0, 5.0, (64, 4)).astype(np.float32)
+  x[:, 2] = 7.0                                              # the demos hold it constant
+  mu, sigma = swil.demo_feature_norm(jnp.asarray(x))
+  np.testing.assert_allclose(mu, x.mean(0), rtol=1e-5)
+  np.testing.assert_allclose(sigma, np.where(np.arange(4) == 2, 1.0, x.std(0)), rtol=1e-5)
+
+
+def test_normalized_features_equal_the_plain_reward_on_standardized_transitions():
+  """g seeing (x - mu) / sigma is the plain pipeline fed transitions standardized by the
+  demos' feature statistics: the same projection update, atoms and reward."""
+  def shifted(t):   # features far from unit scale, as halfcheetah's velocities are
+    return t._replace(observation=t.observation * 20.0 + 5.0, action=t.action * 0.1,
+                      next_observation=t.next_observation * 20.0 + 5.0)
+
+  expert, policy, fresh = (shifted(make_transitions(jax.random.key(k), 32)) for k in (1, 2, 5))
+  x = np.concatenate([expert.observation, expert.action], axis=1)
+  mu, sd = x.mean(0), x.std(0)
+  assert sd.min() < 0.2 and sd.max() > 10.0
+
+  def standardized(t):
+    return t._replace(observation=(t.observation - mu[:O]) / sd[:O],
+                      action=(t.action - mu[O:]) / sd[O:])
+
+  def reward(normalize, e, p, f):
+    cfg = TrainConfig(disc=_DISC, reward=RewardConfig(num_atoms=32, standardize=False,
+                                                      rule="nearest", relabel=True,
+                                                      normalize_features=normalize))
+    imit = registry.make("swil", cfg, O, A)
+    state = imit.init(jax.random.key(0), e)
+    state, _ = imit.update(state, p, e, jax.random.key(4), PolicyContext())
+    return state, imit.reward(state, f, PolicyContext())
+
+  state, got = reward(True, expert, policy, fresh)
+  np.testing.assert_allclose(state.feature_norm[0], mu, rtol=1e-5)
+  np.testing.assert_allclose(state.feature_norm[1], sd, rtol=1e-5)
+  plain_state, want = reward(False, standardized(expert), standardized(policy),
+                             standardized(fresh))
+  assert plain_state.feature_norm is None
+  np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
+  np.testing.assert_allclose(state.cache.policy, plain_state.cache.policy, rtol=1e-4, atol=1e-5)
+  # and not the plain pipeline on the raw transitions
+  _, raw = reward(False, expert, policy, fresh)
+  assert not np.allclose(got, raw, rtol=1e-2)

@@ -17,6 +17,8 @@ State flow (Q = RewardConfig.num_cached snapshots, K slices, n atoms):
       buffer stores (the authors' pipeline); otherwise SAC batches are relabelled.
 
 Options (RewardConfig): `rule` (nearest / right neighbour), `atom_weight` (unit / 1/n),
+`normalize_features` (g sees (x - mu) / sigma, mu and sigma [F] the demos' feature mean and
+std, fixed at init; every input of g, the absorbing point included, goes through it),
 `absorbing` (DAC's absorbing states, swil_jax/rewards/spaces.py: features get an indicator
 column; g is trained on each side's mixture of its samples and one absorbing self-loop
 per termination; a terminal step's reward gets the tail gamma/(1-gamma) r_abs). The
@@ -52,6 +54,16 @@ class SWILState:
   # env_reward_factors=...)); factor 0 with env_factor 1 is SAC on the env reward, a
   # reference arm of a learning check in the same program.
   env_factor: jax.Array
+  # (mu [F], sigma [F]) of `normalize_features`: the demos' feature mean and std; None
+  # when off (g sees the features as they are).
+  feature_norm: Any = None
+
+
+def demo_feature_norm(x: jax.Array) -> tuple[jax.Array, jax.Array]:
+  """(mu, sigma), each [F]: the mean and std of demo features x [N, F]; sigma is 1 where
+  the demos hold a feature constant (std < 1e-6), so it is only centred."""
+  mu, sd = jnp.mean(x, axis=0), jnp.std(x, axis=0)
+  return mu, jnp.where(sd < 1e-6, jnp.ones_like(sd), sd)
 
 
 def features(t: Transition, space: str, absorbing: bool = False) -> jax.Array:
@@ -74,24 +86,32 @@ def make_swil(cfg: Any, obs_size: int, action_size: int) -> interface.ImitationR
   featurize = lambda t: features(t, rcfg.space, absorbing)
 
   def init(key: jax.Array, expert: Transition) -> SWILState:
-    del expert
     disc = projection.init(nets, key, fsize)
+    norm = demo_feature_norm(featurize(expert)) if rcfg.normalize_features else None
     return SWILState(
         disc=disc,
         snapshots=jax.tree.map(lambda v: jnp.zeros((q,) + v.shape, v.dtype), disc.variables),
         cache=sw.init_cache(q, nets.module.num_outputs, n),
         loc=jnp.zeros((q, nets.module.num_outputs)), scale=jnp.ones((q, nets.module.num_outputs)),
-        factor=jnp.ones(()), env_factor=jnp.zeros(()))
+        factor=jnp.ones(()), env_factor=jnp.zeros(()), feature_norm=norm)
+
+  def net_input(state: SWILState, x: jax.Array) -> jax.Array:
+    """[..., F] what g sees of features x [..., F]: x, or (x - mu) / sigma."""
+    if state.feature_norm is None:
+      return x
+    mu, sigma = state.feature_norm
+    return (x - mu) / sigma
 
   def update(state: SWILState, policy: Transition, expert: Transition, key: jax.Array,
              ctx: PolicyContext) -> tuple[SWILState, dict]:
     del ctx
-    xp, xe = featurize(policy), featurize(expert)
+    xp, xe = net_input(state, featurize(policy)), net_input(state, featurize(expert))
     xp_train, xe_train = xp, xe
     if absorbing:   # g learns on each side's samples + one absorbing loop per termination
       key, k_p, k_e = jax.random.split(key, 3)
-      xp_train = spaces.mix_absorbing(xp, policy.termination, x_abs, k_p)
-      xe_train = spaces.mix_absorbing(xe, expert.termination, x_abs, k_e)
+      x_abs_in = net_input(state, x_abs)
+      xp_train = spaces.mix_absorbing(xp, policy.termination, x_abs_in, k_p)
+      xe_train = spaces.mix_absorbing(xe, expert.termination, x_abs_in, k_e)
     disc, metrics = projection.update(nets, state.disc, xp_train[: dcfg.batch_size],
                                          xe_train[: dcfg.batch_size], key, dcfg)
     v = disc.variables
@@ -113,6 +133,7 @@ def make_swil(cfg: Any, obs_size: int, action_size: int) -> interface.ImitationR
 
   def project_q(state: SWILState, x: jax.Array) -> jax.Array:
     """[Q, B, K]: features x [B, F] projected by every cached snapshot's net."""
+    x = net_input(state, x)
     proj = jax.vmap(lambda v: projection.apply(nets, v, x))(state.snapshots)
     return (proj - state.loc[:, None, :]) / state.scale[:, None, :]
 
