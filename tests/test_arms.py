@@ -214,6 +214,11 @@ def test_env_reward_arm_is_recorded_and_resumes(goal_demos, tmp_path):
   assert np.std(np.asarray(data.reward[1, :size])) > 0
   last = full.metrics[-1]
   assert last["reward_mean_per_seed"][1] != last["reward_mean_per_seed"][0]
+  # the stored reward's across-env correlation with the env reward: 1 for the arm that
+  # stores the env reward; the SWIL arm's is some other value in [-1, 1]
+  corr = last["reward_env_corr_per_seed"]
+  np.testing.assert_allclose(corr[1], 1.0, rtol=1e-4)
+  assert -1.0 <= corr[0] < 0.99
   stored = json.loads((tmp_path / "full" / "config.json").read_text())
   assert stored["env_reward_factors"] == [0.0, 1.0]
   summary = json.loads((tmp_path / "full" / "summary.json").read_text())

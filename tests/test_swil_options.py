@@ -502,3 +502,15 @@ def test_normalized_features_equal_the_plain_reward_on_standardized_transitions(
   # and not the plain pipeline on the raw transitions
   _, raw = reward(False, expert, policy, fresh)
   assert not np.allclose(got, raw, rtol=1e-2)
+
+
+def test_across_env_corr_is_numpy_corrcoef_and_0_for_a_constant_reward():
+  from swil_jax.learners import offpolicy
+  rng = np.random.default_rng(2)
+  a, b = rng.normal(size=16), rng.normal(size=16)
+  b = b + 0.5 * a
+  np.testing.assert_allclose(offpolicy.across_env_corr(jnp.asarray(a), jnp.asarray(b)),
+                             np.corrcoef(a, b)[0, 1], rtol=1e-5)
+  np.testing.assert_allclose(offpolicy.across_env_corr(jnp.asarray(a), jnp.asarray(-3 * a + 1)),
+                             -1.0, rtol=1e-5)
+  assert float(offpolicy.across_env_corr(jnp.zeros(16), jnp.asarray(b))) == 0.0

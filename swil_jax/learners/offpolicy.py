@@ -95,7 +95,7 @@ class Stages(NamedTuple):
   """One seed's stage functions of `make_train` (un-jitted; callers vmap and jit), the
   pieces a chunk is made of, exposed so that each can be timed on its own.
 
-  collect(state, key, random_actions) -> (state, fresh Transition [E]);
+  collect(state, key, random_actions) -> (state, fresh Transition [E], stored reward [E]);
   sac_updates(state, key) -> (state, metrics): the G SAC updates of one iteration;
   disc_updates(state, expert, key) -> (state, metrics): the D updates of one period;
   iteration(state, None) -> (state, metrics): collect + sac_updates;
@@ -110,6 +110,15 @@ class Stages(NamedTuple):
 
 def _mean_metrics(m: dict) -> dict:
   return {k: jnp.mean(v) for k, v in m.items()}
+
+
+def across_env_corr(a: jax.Array, b: jax.Array) -> jax.Array:
+  """Pearson correlation of a [E] and b [E] across the envs of one step; 0 where either
+  is constant (a zeroed reward, one env)."""
+  da, db = a - jnp.mean(a), b - jnp.mean(b)
+  sa, sb = jnp.sqrt(jnp.mean(da ** 2)), jnp.sqrt(jnp.mean(db ** 2))
+  ok = (sa > 1e-8) & (sb > 1e-8)
+  return jnp.where(ok, jnp.mean(da * db) / jnp.where(ok, sa * sb, 1.0), 0.0)
 
 
 def make_train(cfg: TrainConfig, env: Any, eval_env: Any, imit: ImitationReward,
@@ -140,7 +149,8 @@ def make_train(cfg: TrainConfig, env: Any, eval_env: Any, imit: ImitationReward,
     return PolicyContext(
         log_prob=lambda o, a: sac_lib.policy_log_prob(nets, sac_state, o, a))
 
-  def collect(state: TrainState, key: jax.Array, random_actions: bool) -> tuple[TrainState, Transition]:
+  def collect(state: TrainState, key: jax.Array, random_actions: bool
+              ) -> tuple[TrainState, Transition, jax.Array]:
     obs = state.env_state.obs
     if random_actions:
       action = jax.random.uniform(shard.key(key), (e_local, action_size), minval=-1.0, maxval=1.0)
@@ -152,7 +162,7 @@ def make_train(cfg: TrainConfig, env: Any, eval_env: Any, imit: ImitationReward,
     sac_state = sac_lib.update_normalizer(state.sac, everyone.observation)
     buffer = replay_lib.insert(state.replay, fresh._replace(reward=shard.own(stored)))
     return state.replace(env_state=env_state, replay=buffer, sac=sac_state, imitation=imit_state,
-                         env_steps=state.env_steps + e), everyone
+                         env_steps=state.env_steps + e), everyone, stored
 
   g, delay = sizes.sac_updates_per_iter, cfg.sac.policy_delay
   # The actor steps on every delay-th SAC update. When G is a multiple of delay, each
@@ -203,9 +213,13 @@ def make_train(cfg: TrainConfig, env: Any, eval_env: Any, imit: ImitationReward,
 
   def iteration(state: TrainState, _) -> tuple[TrainState, dict]:
     key, k_act, k_sac = jax.random.split(state.key, 3)
-    state, fresh = collect(state.replace(key=key), k_act, random_actions=False)
+    state, fresh, stored = collect(state.replace(key=key), k_act, random_actions=False)
     state, m = sac_updates(state, k_sac)
     m["train_env_reward"] = jnp.mean(fresh.reward)   # ground-truth reward while training
+    if not imit.relabel:
+      # Does the reward stored for SAC rank the envs of one step as their own reward
+      # does? (With relabel the buffer holds the env reward: nothing to compare.)
+      m["reward_env_corr"] = across_env_corr(stored, fresh.reward)
     return state, m
 
   def period(state: TrainState, expert: Transition) -> tuple[TrainState, dict]:
