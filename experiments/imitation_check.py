@@ -175,7 +175,8 @@ DEFAULT_STEPS = 300_000
 #   hopper      6487 / 1056 (3 arms)  -> 300k: ~45 min for 4 arms
 #   walker2d    1832 / 1084           -> 300k: ~60 min (SWIL's seed 1 imitated from ~270k)
 #   halfcheetah  973 /  651 (measured while tests ran on the other core) -> 80k: ~25 min
-#   ant         7794 / 1227           -> 300k: ~45 min (the first check ran --steps 120000)
+#   ant         7794 / 1227           -> 300k: ~45 min on one device; measured 1289 s for the
+#                                        4 arms on 2 host devices (--cpu-devices 2)
 #   humanoid     479 /  308 (3 arms)  -> 60k: ~40 min for 3 arms, far below its preset's
 #                                        1M steps (a GPU budget): a CPU-sized look only
 ENV_STEPS = {"hopper": 300_000, "walker2d": 300_000, "halfcheetah": 80_000,
