@@ -514,7 +514,8 @@ def render_check_table(results_root: Path) -> str:
     lr, vr = row["length_ratio"], row["velocity_ratio"]
     b = row["budget"]
     rows.append(
-        f"| {row['env']} | {', '.join(f'{x:.2f}' for x in per)} | **{row['swil_mean']:.2f}** | "
+        f"| {row['env']} | {row['variant']} | {', '.join(f'{x:.2f}' for x in per)} | "
+        f"**{row['swil_mean']:.2f}** | "
         f"{row['swil_iqm']:.2f} [{lo:.2f}, {hi:.2f}] | {row['zero_mean']:.2f} | "
         f"{row['flipped_mean']:.2f} | {row['sac_mean']:.2f}"
         f"{'' if row['reference_same_program'] else ' (own program)'} | "
@@ -549,7 +550,8 @@ def render_check_table(results_root: Path) -> str:
       "",
       "Made by `python experiments/imitation_check.py --env ENV` (this table: "
       "`--render-only`). Normalized return = final deterministic eval return / the demos' "
-      "return. Arms with the same seeds in one program: SWIL, its reward zeroed, its reward "
+      "return. SWIL variant: the SWIL configuration (VARIANTS; authors-unit-weight is the "
+      "check's default). Arms with the same seeds in one program: SWIL, its reward zeroed, its reward "
       "sign-flipped, and SAC on the env's own reward (the reference: what the budget "
       "allows). IQM: interquartile mean over seeds, with a percentile-bootstrap 95% CI "
       "(10k resamples; with 2 seeds it spans the two values). Last 3 evals: SWIL's and "
@@ -562,10 +564,10 @@ def render_check_table(results_root: Path) -> str:
       "as long and as fast as the expert; a policy that stands still scores ~1 / ~0 on an "
       "env that does not terminate it).",
       "",
-      "| env | SWIL per seed | SWIL mean | IQM [95% CI] | zero | flipped | SAC ref | "
+      "| env | SWIL variant | SWIL per seed | SWIL mean | IQM [95% CI] | zero | flipped | SAC ref | "
       "SWIL / SAC | last 3 evals: SWIL / SAC | pass vs ref | SWIL length / velocity | "
       "zero length / velocity | SAC length / velocity | budget | device | wall s | commit |",
-      "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+      "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
       *rows, "",
       "## Baselines at the same budget",
       "",
