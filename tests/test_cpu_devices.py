@@ -56,8 +56,9 @@ def test_split_cores_after_the_backend_started_changes_nothing():
   assert _devices_after(code, "") == ["False", "1", "False"]
 
 
-def _cli_returns(tmp_path, *extra: str) -> list[float]:
-  """Per-seed eval returns printed by a tiny `--preset probe` run of the CLI (2 seeds)."""
+def _cli_run(tmp_path, *extra: str) -> tuple[list[float], dict]:
+  """(per-seed eval returns, the last metrics line) of a tiny `--preset probe` CLI run
+  (2 seeds)."""
   out = tmp_path / ("run" + "".join(extra).replace("-", "_"))
   p = subprocess.run([sys.executable, "-m", "swil_jax.train", "--preset", "probe", "--seeds", "2",
                       "--total_steps", "300", "--eval_every", "300", "--log_every", "300",
@@ -65,14 +66,27 @@ def _cli_returns(tmp_path, *extra: str) -> list[float]:
                      capture_output=True, text=True, timeout=600,
                      env=dict(os.environ, JAX_PLATFORMS="cpu"))
   assert p.returncode == 0, p.stderr[-3000:]
-  return json.loads(p.stdout.strip().splitlines()[-1])["eval_return_mean_per_seed"]
+  returns = json.loads(p.stdout.strip().splitlines()[-1])["eval_return_mean_per_seed"]
+  lines = (out / "metrics.jsonl").read_text().splitlines()
+  return returns, json.loads(lines[-1])
+
+
+# Per-seed training metrics, each a mean over the chunk's updates: smooth in the parameters,
+# so rounding moves them little.
+SMOOTH = ("q_loss_per_seed", "policy_loss_per_seed", "alpha_per_seed", "entropy_per_seed",
+          "reward_mean_per_seed")
 
 
 def test_cli_cpu_devices_2_gives_the_one_device_results_to_rounding(tmp_path):
-  one = _cli_returns(tmp_path)
-  two = _cli_returns(tmp_path, "--cpu-devices", "2")
+  one, m_one = _cli_run(tmp_path)
+  two, m_two = _cli_run(tmp_path, "--cpu-devices", "2")
   assert len(two) == 2
-  # The same seeds' computation on two single-threaded devices: other float rounding only
-  # (measured 5e-5 relative after these ~44 SAC updates; rounding differences grow with
-  # training: 5% after 800 env steps).
-  np.testing.assert_allclose(two, one, rtol=1e-3)
+  # The same seeds' computation on two single-threaded devices: other float rounding only.
+  # The training metrics after these ~44 SAC updates agree to <= 6e-5 relative; a seed that
+  # ran with another seed's keys or data would differ by far more.
+  for k in SMOOTH:
+    np.testing.assert_allclose(m_two[k], m_one[k], rtol=1e-3, atol=1e-6, err_msg=k)
+  # The eval return of a deterministic policy amplifies rounding (an episode that reaches
+  # the goal one step later): measured 5e-5 to 2e-3 relative. The seeds'
+  # returns differ by ~30% from each other, so 2% still tells a mixed-up seed apart.
+  np.testing.assert_allclose(two, one, rtol=2e-2)
