@@ -551,8 +551,8 @@ def render_check_table(results_root: Path) -> str:
       "Made by `python experiments/imitation_check.py --env ENV` (this table: "
       "`--render-only`). Normalized return = final deterministic eval return / the demos' "
       "return. SWIL variant: the SWIL configuration (VARIANTS; authors-unit-weight is the "
-      "check's default). Arms with the same seeds in one program: SWIL, its reward zeroed, its reward "
-      "sign-flipped, and SAC on the env's own reward (the reference: what the budget "
+      "check's default). Arms with the same seeds in one program: SWIL, its reward zeroed, "
+      "its reward sign-flipped, and SAC on the env's own reward (the reference: what the budget "
       "allows). IQM: interquartile mean over seeds, with a percentile-bootstrap 95% CI "
       "(10k resamples; with 2 seeds it spans the two values). Last 3 evals: SWIL's and "
       "SAC's mean normalized return over their last 3 evaluations (75k steps at the check's "
@@ -564,7 +564,8 @@ def render_check_table(results_root: Path) -> str:
       "as long and as fast as the expert; a policy that stands still scores ~1 / ~0 on an "
       "env that does not terminate it).",
       "",
-      "| env | SWIL variant | SWIL per seed | SWIL mean | IQM [95% CI] | zero | flipped | SAC ref | "
+      "| env | SWIL variant | SWIL per seed | SWIL mean | IQM [95% CI] | zero | flipped | "
+      "SAC ref | "
       "SWIL / SAC | last 3 evals: SWIL / SAC | pass vs ref | SWIL length / velocity | "
       "zero length / velocity | SAC length / velocity | budget | device | wall s | commit |",
       "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",

@@ -86,7 +86,7 @@ def test_cli_cpu_devices_2_gives_the_one_device_results_to_rounding(tmp_path):
   # ran with another seed's keys or data would differ by far more.
   for k in SMOOTH:
     np.testing.assert_allclose(m_two[k], m_one[k], rtol=1e-3, atol=1e-6, err_msg=k)
-  # The eval return of a deterministic policy amplifies rounding (an episode that reaches
-  # the goal one step later): measured 5e-5 to 2e-3 relative. The seeds'
+  # The eval return of a deterministic policy amplifies rounding (a trajectory that splits
+  # off by one step changes the sum): measured 5e-5 to 2e-3 relative. The seeds'
   # returns differ by ~30% from each other, so 2% still tells a mixed-up seed apart.
   np.testing.assert_allclose(two, one, rtol=2e-2)
