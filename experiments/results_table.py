@@ -230,6 +230,7 @@ ROWS: list[Callable[[], list]] = [
       for algo in ("dac", "gail-sn", "gail", "gail-ppo", "pwil", "bc", "airl")],
     baseline("imitation/ant_baseline-dac_swil_utd1-300k-h64.json"),
     *[sac_vs_brax("bench_sac_vs_brax_cpu.json", env) for env in ("hopper", "halfcheetah")],
+    *[sac_vs_brax("bench_sac_vs_brax_gpu.json", env) for env in ("walker2d", "ant")],
 ]
 HEADER = ["env", "run", "normalized return per seed", "verdict", "command", "device",
           "commit", "data (experiments/results/)"]
