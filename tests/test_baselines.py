@@ -145,7 +145,9 @@ def test_dac_update_optimizes_bce_minus_entropy_plus_gradient_penalty():
   np.testing.assert_allclose(spaces.absorbing_features(O, A, "sa"), x_abs)
   n_p, n_e = 3.0, 1.0                         # terminations at rows 0, 3, 6 and row 0
   total, bce, ent, gp = _dac_numpy_loss(w, b, xp, xe, x_abs, n_p, n_e, 10.0, 1e-3)
-  new, m = imit.update(state, policy, expert, jax.random.key(3), PolicyContext())
+  # jitted: one compilation instead of one per operation of the eager update
+  update = jax.jit(lambda s, p, e, k: imit.update(s, p, e, k, PolicyContext()))
+  new, m = update(state, policy, expert, jax.random.key(3))
   np.testing.assert_allclose(m["disc_loss"], bce, rtol=1e-5)
   np.testing.assert_allclose(m["disc_entropy"], ent, rtol=1e-5)
   np.testing.assert_allclose(m["disc_gp"], gp, rtol=1e-5)
@@ -194,9 +196,11 @@ def test_airl_logits_update_and_reward_vs_numpy():
     return f - (-np.sum(a ** 2, -1) - 0.1 * np.sum(o, -1))
 
   t = _batch(5, 7, term_every=3)
-  np.testing.assert_allclose(imit.reward(state, t, ctx), np_logits(t), rtol=1e-5, atol=1e-6)
+  np.testing.assert_allclose(jax.jit(lambda s, t: imit.reward(s, t, ctx))(state, t),
+                             np_logits(t), rtol=1e-5, atol=1e-6)
   policy, expert = _batch(6, 8, term_every=4), _batch(7, 8, shift=0.5)
-  _, m = imit.update(state, policy, expert, jax.random.key(1), ctx)
+  _, m = jax.jit(lambda s, p, e, k: imit.update(s, p, e, k, ctx))(
+      state, policy, expert, jax.random.key(1))
   lp, le = np_logits(policy), np_logits(expert)
   np.testing.assert_allclose(m["disc_loss"], _softplus(lp).mean() + _softplus(-le).mean(),
                              rtol=1e-5)
@@ -221,8 +225,8 @@ def test_gail_learns_to_separate_and_rewards_expert_like_samples():
     state, m = update(state, policy, expert, jax.random.key(i))
   assert float(m["disc_accuracy"]) > 0.9
   policy, expert = _separable(1000, 64)
-  r_p = imit.reward(state, policy, PolicyContext())
-  r_e = imit.reward(state, expert, PolicyContext())
+  reward = jax.jit(lambda s, t: imit.reward(s, t, PolicyContext()))
+  r_p, r_e = reward(state, policy), reward(state, expert)
   assert float(jnp.mean(r_e)) > float(jnp.mean(r_p)) + 1.0
 
 
@@ -247,7 +251,7 @@ def test_gail_sn_power_iteration_tracks_the_top_singular_value():
       projection.make_nets(dataclasses.replace(cfg.disc, spectral_norm=True),
                                         num_outputs=1), state.variables, x[None])[0, 0]
   x = jax.random.normal(jax.random.key(9), (256, O + A)) * 2
-  norms = jnp.linalg.norm(jax.vmap(jax.grad(logit))(x), axis=-1)
+  norms = jnp.linalg.norm(jax.jit(jax.vmap(jax.grad(logit)))(x), axis=-1)
   assert float(jnp.max(norms)) <= 1.03
 
 
@@ -416,12 +420,14 @@ def test_swil_reward_offset_adds_a_constant_per_step():
   expert = _batch(5, 32, shift=1.0)
   state = plain.init(jax.random.key(0), expert)
   t = _batch(6, 16)
-  np.testing.assert_allclose(shifted.reward(state, t, PolicyContext()),
-                             np.asarray(plain.reward(state, t, PolicyContext())) + 0.25,
-                             rtol=0, atol=1e-6)
-  state, _ = plain.update(state, _batch(7, 8), _batch(8, 8, shift=1.0), jax.random.key(1),
-                          PolicyContext())
-  base = np.asarray(plain.reward(state, t, PolicyContext()))
+  # jitted (the two states have the same shapes: one compilation per function instead of
+  # one per operation of each eager call)
+  plain_reward = jax.jit(lambda s, t: plain.reward(s, t, PolicyContext()))
+  shifted_reward = jax.jit(lambda s, t: shifted.reward(s, t, PolicyContext()))
+  np.testing.assert_allclose(shifted_reward(state, t),
+                             np.asarray(plain_reward(state, t)) + 0.25, rtol=0, atol=1e-6)
+  state, _ = jax.jit(lambda s, p, e, k: plain.update(s, p, e, k, PolicyContext()))(
+      state, _batch(7, 8), _batch(8, 8, shift=1.0), jax.random.key(1))
+  base = np.asarray(plain_reward(state, t))
   assert np.std(base) > 0   # real atom-replacement rewards, not a constant
-  np.testing.assert_allclose(shifted.reward(state, t, PolicyContext()), base + 0.25,
-                             rtol=0, atol=1e-6)
+  np.testing.assert_allclose(shifted_reward(state, t), base + 0.25, rtol=0, atol=1e-6)

@@ -164,10 +164,10 @@ def test_generalized_sliced_w2_with_callable():
   g = lambda z: jnp.tanh(z @ w)  # noqa: E731
   per_slice = [np_w2sq(np.tanh(x @ w)[:, k], np.tanh(y @ w)[:, k])
                for k in range(3)]
-  np.testing.assert_allclose(R.generalized_sliced_w2(x, y, g),
+  np.testing.assert_allclose(jax.jit(lambda x, y: R.generalized_sliced_w2(x, y, g))(x, y),
                              np.mean(per_slice), rtol=1e-12)
-  np.testing.assert_allclose(R.max_sliced_w2(x, y, g), np.max(per_slice),
-                             rtol=1e-12)
+  np.testing.assert_allclose(jax.jit(lambda x, y: R.max_sliced_w2(x, y, g))(x, y),
+                             np.max(per_slice), rtol=1e-12)
   np.testing.assert_allclose(PROJECTED(g(x), g(y)), per_slice, rtol=1e-12)
 
 
@@ -306,13 +306,13 @@ def test_reward_sample_permutation_jit_vmap():
   np.testing.assert_allclose(
       jax.jit(R.atom_replacement_reward)(policy, expert, samples), eager,
       rtol=1e-12)
-  # vmap over a leading axis of 3 atom sets and sample batches.
+  # vmap over a leading axis of 3 atom sets and sample batches (jitted, against the
+  # unbatched jitted reward, which equals the eager one above).
   cases = [random_case(rng, 5, 32, 20, 16, "normal") for _ in range(3)]
   stacked = [np.stack(z) for z in zip(*cases)]
-  batched = jax.vmap(R.atom_replacement_reward)(*stacked)
+  batched = jax.jit(jax.vmap(R.atom_replacement_reward))(*stacked)
   for i, case in enumerate(cases):
-    np.testing.assert_allclose(batched[i], R.atom_replacement_reward(*case),
-                               rtol=1e-12)
+    np.testing.assert_allclose(batched[i], REWARD(*case), rtol=1e-12)
 
 
 @pytest.mark.parametrize("method", ["scan", "scan_unrolled", "sort",
@@ -329,7 +329,7 @@ def test_reward_float32():
   rng = np.random.default_rng(8)
   policy, expert, samples = random_case(rng, 4, 64, 64, 10, "normal")
   jax.config.update("jax_enable_x64", False)  # the fixture restores it
-  got = R.atom_replacement_reward(policy.astype(np.float32),
+  got = REWARD(policy.astype(np.float32),
                                   expert.astype(np.float32),
                                   samples.astype(np.float32))
   assert got.dtype == jnp.float32
@@ -450,7 +450,8 @@ def test_cache_ring_and_reward():
   q, k, n, m, b = 3, 2, 6, 4, 5
   cache = R.init_cache(q, k, n, m, dtype=jnp.float64)
   samples_q = rng.normal(size=(q, b, k))
-  np.testing.assert_array_equal(R.cache_reward(cache, samples_q), np.zeros(b))
+  cache_reward = jax.jit(R.cache_reward)
+  np.testing.assert_array_equal(cache_reward(cache, samples_q), np.zeros(b))
   snaps = [random_case(rng, k, n, m, 1, "normal")[:2] for _ in range(4)]
   push = jax.jit(R.push_atoms)
   for policy, expert in snaps[:2]:
@@ -459,8 +460,7 @@ def test_cache_ring_and_reward():
   assert int(cache.position) == 2 and int(cache.latest) == 1
   # Mean over the two valid slots only.
   want = np.mean([np_reward(*snaps[i], samples_q[i]) for i in range(2)], axis=0)
-  np.testing.assert_allclose(jax.jit(R.cache_reward)(cache, samples_q), want,
-                             rtol=1e-9)
+  np.testing.assert_allclose(cache_reward(cache, samples_q), want, rtol=1e-9)
   for policy, expert in snaps[2:]:
     cache = push(cache, policy, expert)
   # Wrapped: slot 0 now holds snapshot 3, slots 1, 2 hold snapshots 1, 2.

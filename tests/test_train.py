@@ -81,14 +81,6 @@ def test_resumed_run_reproduces_uninterrupted_run(pendulum_demos, tmp_path):
 CLI_ENV = {"JAX_PLATFORMS": "cpu", "PATH": "", "JAX_LOG_COMPILES": "1"}
 
 
-def _cli(*args, timeout=600):   # a hang guard, not a speed check
-  """(exit code, stderr, whether anything was compiled): JAX_LOG_COMPILES=1 makes JAX log
-  a "Compiling ..." line to stderr for every XLA compilation (an event, not a clock)."""
-  p = subprocess.run([sys.executable, "-m", "swil_jax.train", *args], capture_output=True,
-                     text=True, timeout=timeout, env=CLI_ENV)
-  return p.returncode, p.stderr, "Compiling " in p.stderr
-
-
 BAD_ARGS = [
     (["--env", "pong"], "unknown env 'pong'"),
     (["--env", "hopper", "--backend", "warp9"], "unknown backend 'warp9'"),
@@ -131,20 +123,31 @@ print(jnp.ones(3) + 1)
 """
 
 
+def _existing_run_args(run_dir) -> list[str]:
+  return ["--env", "inverted_pendulum", "--backend", "positional", "--algo", "sac",
+          "--out", str(run_dir)]
+
+
 @pytest.fixture(scope="module")
-def bad_cli_runs() -> dict:
-  """{"runs": [(exit code, stderr segment)] of BAD_ARGS in order, "control": the stderr
-  after them, of one compilation} (see _CLI_CASES)."""
-  p = subprocess.run([sys.executable, "-c", _CLI_CASES, json.dumps([a for a, _ in BAD_ARGS])],
+def bad_cli_runs(tmp_path_factory) -> dict:
+  """{"runs": [(exit code, stderr segment)] of BAD_ARGS in order, "existing": (exit code,
+  stderr segment, run dir) of a run into a directory that holds a metrics.jsonl (the last
+  case, so that it cannot hide another case's compilation), "control": the stderr after
+  them, of one compilation} (see _CLI_CASES)."""
+  existing = tmp_path_factory.mktemp("existing_run")
+  (existing / "metrics.jsonl").write_text("{}\n")
+  cases = [a for a, _ in BAD_ARGS] + [_existing_run_args(existing)]
+  p = subprocess.run([sys.executable, "-c", _CLI_CASES, json.dumps(cases)],
                      capture_output=True, text=True, timeout=600,
                      env=CLI_ENV)
   assert p.returncode == 0, p.stderr[-3000:]
   runs = []
-  for i in range(len(BAD_ARGS)):
+  for i in range(len(cases)):
     seg = p.stderr.split(f"@@ case {i}\n", 1)[1].split(f"@@ exit {i} ", 1)
     runs.append((int(seg[1].split("\n", 1)[0]), seg[0]))
   assert p.stdout.strip() == "[2. 2. 2.]", p.stdout
-  return {"runs": runs, "control": p.stderr.split("@@ control\n", 1)[1]}
+  return {"runs": runs[:len(BAD_ARGS)], "existing": (*runs[-1], existing),
+          "control": p.stderr.split("@@ control\n", 1)[1]}
 
 
 @pytest.mark.parametrize("case", range(len(BAD_ARGS)),
@@ -163,12 +166,11 @@ def test_compile_log_that_the_cli_checks_above_read_is_visible(bad_cli_runs):
   assert "Compiling " in bad_cli_runs["control"], bad_cli_runs["control"]
 
 
-def test_cli_refuses_existing_run_dir(tmp_path):
-  (tmp_path / "metrics.jsonl").write_text("{}\n")
-  rc, err, _ = _cli("--env", "inverted_pendulum", "--backend", "positional", "--algo", "sac",
-                    "--out", str(tmp_path))
-  assert rc == 2 and "already exists" in err and "--resume" in err
-  assert (tmp_path / "metrics.jsonl").read_text() == "{}\n"  # untouched
+def test_cli_refuses_existing_run_dir(bad_cli_runs):
+  """main() on a --out that holds a run (bad_cli_runs' last case, in the same Python)."""
+  rc, err, run_dir = bad_cli_runs["existing"]
+  assert rc == 2 and "already exists" in err and "--resume" in err, err
+  assert (run_dir / "metrics.jsonl").read_text() == "{}\n"  # untouched
 
 
 def test_config_rejects_unknown_keys():
@@ -179,8 +181,10 @@ def test_config_rejects_unknown_keys():
 def test_checkpoint_every_zero_writes_no_checkpoint_and_the_same_run(tmp_path):
   """checkpoint_every=0 (table1's default: a 5-seed humanoid replay is ~10 GB) saves
   nothing, not even the final step, and trains exactly the same run (on point_goal, whose
-  programs compile in seconds)."""
-  cfg = tiny(total_steps=756, env=GOAL_ENV)
+  programs compile in seconds) with 16 x 16 nets (what is checked does not depend on the
+  widths; tiny's 256 x 256 nets made the two trainings' run time most of this test's)."""
+  cfg = tiny(total_steps=756, env=GOAL_ENV,
+             sac=dataclasses.replace(tiny().sac, policy_hidden=(16, 16), q_hidden=(16, 16)))
   off = train.train(dataclasses.replace(cfg, checkpoint_every=0), out_dir=str(tmp_path / "off"))
   on = train.train(cfg, out_dir=str(tmp_path / "on"))
   assert on.schedule.checkpoint_every_chunks >= 1 and off.schedule.checkpoint_every_chunks == 0
