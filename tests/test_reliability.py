@@ -1,7 +1,9 @@
 """Reliability: checkpoints, exact resume after SIGKILL, divergence, input validation.
 
 Part 1 tests `swil_jax.checkpoint` alone on small pytrees (seconds). Part 2 runs the real
-CLI in subprocesses on a tiny point_goal SWIL config; those share one persistent
+CLI on a tiny point_goal SWIL config, in subprocesses where a run is killed or signalled
+(and for the reference run) and through `cli.main` in this process for the resumes that
+need no fresh process; those share one persistent
 JAX compilation cache (module fixture) and use XLA's lowest CPU optimization level, which
 cuts the first compile from ~65 s to ~20 s on this machine. Every run of a comparison
 uses the same flags, so "bitwise equal" still compares two runs of one program.
@@ -356,6 +358,21 @@ def _untimed(lines: list[dict]) -> list[dict]:
   return [{k: v for k, v in m.items() if k not in TIMING} for m in lines]
 
 
+def _main_out(capsys, *argv) -> tuple[int, str, str]:
+  """The CLI in this process: (exit code, stdout, stderr). The resume tests that send no
+  signal run here, so they reuse this process's imports; their programs are those of the
+  subprocess runs (the same flags, x64 off), so they load from the persistent cache and
+  compute what the subprocesses compute, bitwise."""
+  from swil_jax import cli as cli_mod
+  capsys.readouterr()
+  try:
+    code = cli_mod.main([str(a) for a in argv])
+  except SystemExit as e:
+    code = e.code
+  out, err = capsys.readouterr()
+  return code, out, err
+
+
 def _restore_raw(path: Path) -> dict:
   import orbax.checkpoint as ocp
   with ocp.StandardCheckpointer() as c:
@@ -425,7 +442,8 @@ def test_sigkill_then_resume_reproduces_the_uninterrupted_run_bitwise(cli, full_
   assert len(resumed) == 1 and resumed[0]["resumed_from_chunk"] == max(at_kill[0]), at_kill
 
 
-def test_resume_falls_back_past_corrupt_checkpoints_and_still_matches(cli, full_run, tmp_path):
+def test_resume_falls_back_past_corrupt_checkpoints_and_still_matches(capsys, full_run,
+                                                                       tmp_path):
   full, _ = full_run
   run = tmp_path / "run"
   shutil.copytree(full, run)
@@ -433,8 +451,10 @@ def test_resume_falls_back_past_corrupt_checkpoints_and_still_matches(cli, full_
   # chunk, which orbax alone reads back silently wrong (the CRC catches it).
   _corrupt(run / "checkpoints" / "12", "truncate_all")
   _corrupt(run / "checkpoints" / "11", "flip_array_bytes")
-  rc, _, err = cli.run("--resume", "--out", run)
+  with pytest.warns(UserWarning) as rec:
+    rc, _, err = _main_out(capsys, "--no-progress", "--resume", "--out", run)
   assert rc == 0, err[-3000:]
+  err = "\n".join(str(w.message) for w in rec)
   ck = run / "checkpoints"
   assert f"checkpoint {ck / '12'} could not be restored" in err
   assert f"checkpoint {ck / '11'} could not be restored" in err and "CRC-32" in err
@@ -448,7 +468,7 @@ def test_resume_falls_back_past_corrupt_checkpoints_and_still_matches(cli, full_
   assert all(a["chunk_seconds"] != b["chunk_seconds"] for a, b in zip(new[10:], old[10:]))
 
 
-def test_resume_without_any_checkpoint_starts_over_without_duplicate_lines(cli, full_run,
+def test_resume_without_any_checkpoint_starts_over_without_duplicate_lines(capsys, full_run,
                                                                            tmp_path):
   """Killed after logging chunk 1 but before its checkpoint finished."""
   full, _ = full_run
@@ -459,12 +479,12 @@ def test_resume_without_any_checkpoint_starts_over_without_duplicate_lines(cli, 
                                      + '{"chunk": 2, "env_st')   # and a line cut mid-write
   (run / "checkpoints").mkdir()
   (run / "checkpoints" / ("1" + ckpt_lib.TMP_SUFFIX)).mkdir()   # an unfinished save
-  rc, _, err = cli.run("--resume", "--out", run)
+  rc, _, err = _main_out(capsys, "--no-progress", "--resume", "--out", run)
   assert rc == 0, err[-3000:]
   _assert_same_as_full(run, full)
 
 
-def test_resume_of_a_run_killed_while_saving_its_policy(cli, full_run, tmp_path):
+def test_resume_of_a_run_killed_while_saving_its_policy(capsys, full_run, tmp_path):
   """The last checkpoint exists but policy/ and summary.json do not; and config.json was
   written before TrainConfig gained its `bc` section (an older run): resume fills the
   defaults, redoes the final evaluation with the same key and writes the same policy."""
@@ -476,7 +496,7 @@ def test_resume_of_a_run_killed_while_saving_its_policy(cli, full_run, tmp_path)
   stored = json.loads((run / "config.json").read_text())
   del stored["config"]["bc"]
   (run / "config.json").write_text(json.dumps(stored))
-  rc, out, err = cli.run("--resume", "--out", run)
+  rc, out, err = _main_out(capsys, "--no-progress", "--resume", "--out", run)
   assert rc == 0, err[-3000:]
   assert json.loads(out.splitlines()[-1])["eval_return_mean_per_seed"] == json.loads(
       (full / "summary.json").read_text())["eval_return_mean_per_seed"]
@@ -484,7 +504,7 @@ def test_resume_of_a_run_killed_while_saving_its_policy(cli, full_run, tmp_path)
   assert (run / "metrics.jsonl").read_text() == (full / "metrics.jsonl").read_text()
 
 
-def test_divergence_stops_at_the_first_bad_chunk_and_keeps_good_checkpoints(cli, full_run,
+def test_divergence_stops_at_the_first_bad_chunk_and_keeps_good_checkpoints(capsys, full_run,
                                                                             tmp_path):
   """Continue the finished run for 2 more chunks with reward.scale 1e38: the TD target of
   a transition collected with it, ~1e38 * r, squared overflows float32, so chunk 13's
@@ -497,7 +517,7 @@ def test_divergence_stops_at_the_first_bad_chunk_and_keeps_good_checkpoints(cli,
   stored["config"]["total_steps"] += 2 * CHUNK_STEPS
   (run / "config.json").write_text(json.dumps(stored))
   before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file() and "events" not in p.name}
-  rc, _, err = cli.run("--resume", "--out", run)
+  rc, _, err = _main_out(capsys, "--no-progress", "--resume", "--out", run)
   assert rc == 3, err[-3000:]
   step = PREFILL + 13 * CHUNK_STEPS
   msg = next(x for x in err.splitlines() if x.startswith("error: "))

@@ -9,12 +9,12 @@ JSON line of measured numbers; the assertions are made here on those numbers. Th
 check reports its own numbers (or its own traceback) to its own test.
 
 Measured differences (JAX_ENABLE_X64=1 in the subprocess, tiny config of
-tests/test_train.py, 2 chunks; the seed check on point_goal, the env checks on
-inverted_pendulum). Under x64 the envs and activations are float64 but flax keeps
+tests/test_train.py, 2 chunks; the seed check on point_goal with 32x32 nets, the env
+checks on inverted_pendulum). Under x64 the envs and activations are float64 but flax keeps
 parameters (and Adam states) in float32, so differences are float32 rounding of the
 params carried through training:
-  seeds sharded 2 per device vs all 8 seeds on one device: 1e-9 to 3e-8 relative in the
-    losses, 3.3e-7 absolute in the policy params (the per-device program is the batched
+  seeds sharded 2 per device vs all 8 seeds on one device: 3e-9 to 5e-8 relative in the
+    losses, 1.2e-7 absolute in the policy params (the per-device program is the batched
     program with 2 instead of 8 seeds; XLA rounds the two differently, as for vmap vs
     single seed in tests/test_arms.py);
   envs over 4 devices vs the same 4-shard program vmapped on one device (SWIL): 6e-7
@@ -56,9 +56,18 @@ assert jax.config.jax_enable_x64 == {x64}
 def out(**kw):
   print(json.dumps(kw))
 # The seed and HLO checks' run: tiny SAC on point_goal (swil_jax/probe.py, pure jax.numpy),
-# whose programs compile in a fifth of inverted_pendulum's time; the layout checked does
-# not depend on the env.
-GOAL_SAC = tiny(None, env=GOAL_ENV, total_steps=456, log_every=100, eval_every=100)
+# whose programs compile in a fifth of inverted_pendulum's time, and 32x32 nets (tiny's
+# 256x256 ran half of the two trainings' time); the layout checked does not depend on the
+# env or the widths.
+GOAL_SAC = tiny(None, env=GOAL_ENV, total_steps=456, log_every=100, eval_every=100,
+               sac=dataclasses.replace(tiny().sac, policy_hidden=(32, 32), q_hidden=(32, 32)))
+# The update-hook and HLO checks compile without LLVM's optimization passes, as the rest of
+# the suite does (XLA_FLAGS here are XLA's defaults, for the seed check's tolerances): what
+# they check is exact math (a mean of gradients) and the partitioner's collectives, which
+# LLVM does not change; their programs compile in about a third of the time.
+OPT0 = dict(xla_backend_optimization_level=0, xla_llvm_disable_expensive_passes=True)
+def opt0_jit(f):
+  return lambda *args: jax.jit(f).lower(*args).compile(compiler_options=OPT0)(*args)
 """
 
 
@@ -67,8 +76,8 @@ def _subprocess(script: str, *, x64: bool, devices: int, timeout: int,
   """Runs `script` in a fresh Python with `devices` CPU devices; returns its last JSON line."""
   # XLA's default flags, not the suite's fast-compile ones (the script imports conftest,
   # which would add them unless SWIL_TEST_XLA_OPT=1): the seed check's tolerances are the
-  # rounding of the 2- vs 8-seed programs as XLA optimizes them (<= 2.4e-7 relative);
-  # compiled without LLVM's passes they differed by up to 3.3e-4.
+  # rounding of the 2- vs 8-seed programs as XLA optimizes them (<= 1e-7 relative with the
+  # 32x32 nets); compiled without LLVM's passes (256x256 nets) they differed by up to 3.3e-4.
   env = {k: v for k, v in os.environ.items() if not k.startswith(("XLA_", "JAX_"))}
   env.update(JAX_PLATFORMS="cpu", XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}",
              SWIL_TEST_XLA_OPT="1",
@@ -149,13 +158,13 @@ def test_seed_sharding_over_four_devices_matches_one_device(four_devices):
   for k, (sharded, single) in r["metrics"].items():
     sharded, single = np.asarray(sharded), np.asarray(single)
     assert sharded.shape == (2, 8) and np.all(np.isfinite(sharded)), k
-    # Measured up to 2.4e-7 relative (train_env_reward; the losses 1e-9 to 3e-8): rounding
+    # Measured up to 9.7e-8 relative (train_env_reward; the losses 3e-9 to 5e-8): rounding
     # of a 2-seed vs an 8-seed batched program.
     np.testing.assert_allclose(sharded, single, rtol=1e-6, atol=1e-9, err_msg=k)
   assert len(set(np.round(r["metrics"]["q_loss"][0][-1], 6))) == 8   # seeds differ
-  # Episode returns: measured 2e-6 absolute on returns up to 33 (float32 env rewards).
+  # Episode returns: measured 5.7e-6 absolute on returns up to 39 (float32 env rewards).
   np.testing.assert_allclose(r["eval"][0], r["eval"][1], rtol=1e-6, atol=1e-9)
-  assert r["param_absdiff"] < 1e-6                                   # measured 3.3e-7
+  assert r["param_absdiff"] < 1e-6                                   # measured 1.2e-7
   # 6 seeds cannot split over 4 devices: one device, with a note saying why.
   assert r["fallback_mode"] == "single"
   assert "seeds (6) is not a multiple of the 4 devices" in r["fallback_note"]
@@ -172,7 +181,7 @@ pipe = layout.pipeline(cfg, env, env, imit, build=offpolicy.make_train)
 experts = layout.replicate(demos_lib.load_expert(cfg, o, a).transitions)
 keys, _ = T.seed_keys(0, 8)
 state = jax.eval_shape(pipe.init, keys, experts)   # lowering needs shapes only
-hlo = pipe.chunk.lower(state, experts).compile().as_text()
+hlo = pipe.chunk.lower(state, experts).compile(compiler_options=OPT0).as_text()
 ops = r"(all-gather|all-reduce|all-to-all|collective-permute|reduce-scatter)(-start)?\\("
 collectives = []
 for line in hlo.splitlines():
@@ -367,12 +376,12 @@ dstate = f64(projection.init(nets, jax.random.key(0), 5))
 xp, xe = rng.normal(size=(32, 5)), rng.normal(1.0, 1.0, size=(32, 5))
 def dstep(s, xp, xe, key):
   return projection.update(nets, s, xp, xe, key, dcfg, axis_name="envs")
-sm = jax.jit(jax.shard_map(dstep, mesh=mesh, in_specs=(P(), P("envs"), P("envs"), P()),
+sm = opt0_jit(jax.shard_map(dstep, mesh=mesh, in_specs=(P(), P("envs"), P("envs"), P()),
                            out_specs=(P(), P()), check_vma=False))
 key = jax.random.key(1)
 got, gm = sm(jax.device_put(dstate, rep), jax.device_put(xp, split), jax.device_put(xe, split),
              jax.device_put(key, rep))
-ref, rm = jax.jit(lambda s, a, b, k: projection.update(nets, s, a, b, k, dcfg))(dstate, xp, xe, key)
+ref, rm = opt0_jit(lambda s, a, b, k: projection.update(nets, s, a, b, k, dcfg))(dstate, xp, xe, key)
 # disc_sw2 is a sorted (not per-sample) statistic: its pmean is the mean of the
 # per-device values, not the concatenated batch's; the loss and GP are batch means.
 del gm["disc_sw2"], rm["disc_sw2"]
@@ -382,7 +391,7 @@ moved = max(float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
             for a, b in zip(jax.tree.leaves(got.variables["params"]),
                             jax.tree.leaves(dstate.variables["params"])))
 # Each device alone (its 8 samples) takes a different step: the pmean matters.
-alone, _ = jax.jit(lambda s, a, b, k: projection.update(nets, s, a, b, k, dcfg))(
+alone, _ = opt0_jit(lambda s, a, b, k: projection.update(nets, s, a, b, k, dcfg))(
     dstate, xp[:8], xe[:8], key)
 alone_diff = max(float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
                  for a, b in zip(jax.tree.leaves(alone.variables["params"]),
@@ -402,11 +411,11 @@ b8 = batch(8)
 tiled = jax.tree.map(lambda x: np.concatenate([x] * 4), b8)
 def sstep(s, b, key):
   return sac_lib.update(snets, s, b, key, scfg, axis_name="envs")
-ssm = jax.jit(jax.shard_map(sstep, mesh=mesh, in_specs=(P(), P("envs"), P()),
+ssm = opt0_jit(jax.shard_map(sstep, mesh=mesh, in_specs=(P(), P("envs"), P()),
                             out_specs=(P(), P()), check_vma=False))
 k = jax.random.key(3)
 sgot, sgm = ssm(jax.device_put(sstate, rep), jax.device_put(tiled, split), jax.device_put(k, rep))
-sref, srm = jax.jit(lambda s, b, key: sac_lib.update(snets, s, b, key, scfg))(sstate, b8, k)
+sref, srm = opt0_jit(lambda s, b, key: sac_lib.update(snets, s, b, key, scfg))(sstate, b8, k)
 s_rel = max(float(np.max(np.abs(np.asarray(a) - np.asarray(b)) / (np.abs(np.asarray(b)) + 1e-12)))
             for a, b in zip(jax.tree.leaves((sgot, sgm)), jax.tree.leaves((sref, srm))))
 sdiff, _ = ssm(jax.device_put(sstate, rep), jax.device_put(batch(32), split), jax.device_put(k, rep))
@@ -471,9 +480,18 @@ def _cli(*args, env):
     ({"JAX_COORDINATOR_ADDRESS": "localhost:1", "JAX_NUM_PROCESSES": "two",
       "JAX_PROCESS_ID": "0"}, "must be integers"),
 ])
-def test_cli_rejects_a_broken_multiprocess_environment(env, message):
-  rc, err = _cli("--env", "inverted_pendulum", "--algo", "sac", env=env)
-  assert rc == 2 and message in err, err
+def test_cli_rejects_a_broken_multiprocess_environment(env, message, monkeypatch, capsys):
+  """In this process: the CLI checks the JAX_* variables first, before jax.distributed or
+  anything else is started, so nothing here needs a fresh process."""
+  from swil_jax import cli
+  for k in ("JAX_COORDINATOR_ADDRESS", "JAX_NUM_PROCESSES", "JAX_PROCESS_ID"):
+    monkeypatch.delenv(k, raising=False)
+  for k, v in env.items():
+    monkeypatch.setenv(k, v)
+  with pytest.raises(SystemExit) as e:
+    cli.main(["--env", "inverted_pendulum", "--algo", "sac"])
+  err = capsys.readouterr().err
+  assert e.value.code == 2 and message in err, err
 
 
 def test_cli_distributed_without_a_cluster_says_what_to_set():
