@@ -6,11 +6,12 @@ own r; the traced arm factor F gives exactly the reward of `config.with_reward_f
 config (SWIL: every reward form, absorbing on/off, relabel on/off, atom replacement
 on/off); run a * S + j of an arms program is seed j of a separate
 `train(with_reward_factor(cfg, F[a]), seeds=S)`; bad factors are refused before anything
-is built.
+is built. The train() tests share one 4-arm x 2-seed run (`arms_run`).
 """
 import dataclasses
 import itertools
 import json
+import shutil
 
 import jax
 import jax.numpy as jnp
@@ -27,6 +28,20 @@ from tests.test_train import strip_time, tiny
 
 O, A = 3, 2
 CTX = PolicyContext()
+
+
+def _goal(demos: str, **reward_kw) -> TrainConfig:
+  """The runs' config: test_train's tiny SWIL on point_goal (swil_jax/probe.py, pure
+  jax.numpy: its programs compile in a fifth of inverted_pendulum's time) for 456 env steps,
+  2 chunks of 100 after a 256-step prefill, with 16x16 actor, critics and projection net
+  (the arms plumbing checked here does not depend on the widths: at 256x256 running the
+  updates was most of a warm run's time); `reward_kw` replaces reward fields."""
+  cfg = tiny(demos, env=GOAL_ENV, total_steps=456, log_every=100, eval_every=100,
+             checkpoint_every=100)
+  return dataclasses.replace(
+      cfg, sac=dataclasses.replace(cfg.sac, policy_hidden=(16, 16), q_hidden=(16, 16)),
+      disc=dataclasses.replace(cfg.disc, hidden=(16, 16)),
+      reward=dataclasses.replace(cfg.reward, **reward_kw))
 
 
 def _states(cfg):
@@ -54,23 +69,26 @@ def test_arm_factor_is_with_reward_factor(form, absorbing, relabel, replace):
   assert float(state.factor) == 1.0
   batch = make_transitions(jax.random.key(7), 12, term_every=4)
   fresh = make_transitions(jax.random.key(8), 8, term_every=3)
-  reward, observe = jax.jit(lambda s: imit.reward(s, batch, CTX)), jax.jit(
-      lambda s: imit.observe(s, fresh, CTX))
-  for f in (1.0, 0.0, -1.0, 0.37):
-    imit_f = algorithms.make_reward("swil", config.with_reward_factor(cfg, f), O, A)
-    state_f = imit.set_reward_factor(state, f)
-    want_r = jax.jit(lambda s: imit_f.reward(s, batch, CTX))(state)
-    want_s, want_o = jax.jit(lambda s: imit_f.observe(s, fresh, CTX))(state)
-    got_s, got_o = observe(state_f)
+  factors = (1.0, 0.0, -1.0, 0.37)
+  configured = [algorithms.make_reward("swil", config.with_reward_factor(cfg, f), O, A)
+                for f in factors]
+
+  @jax.jit   # one program for every factor (a compile each was most of this test's time)
+  def rewards(state, factored):
+    """(reward, observe) of the traced factors' states and of each factor's config."""
+    got = [(imit.reward(s, batch, CTX), imit.observe(s, fresh, CTX)) for s in factored]
+    want = [(i.reward(state, batch, CTX), i.observe(state, fresh, CTX)) for i in configured]
+    return got, want
+  got, want = rewards(state, [imit.set_reward_factor(state, f) for f in factors + (-2.0,)])
+  for f, (got_r, (got_s, got_o)), (want_r, (want_s, want_o)) in zip(factors, got, want):
     check = (np.testing.assert_array_equal if f in (1.0, 0.0, -1.0) else
              lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7))
-    check(reward(state_f), want_r)
+    check(got_r, want_r)
     check(got_o, want_o)
     jax.tree.map(np.testing.assert_array_equal, got_s.reward.cache, want_s.reward.cache)
     assert np.any(np.asarray(want_r) != 0) or f == 0.0
   # the factor really multiplies (not a no-op), the tail included
-  np.testing.assert_allclose(reward(imit.set_reward_factor(state, -2.0)),
-                             -2.0 * np.asarray(reward(state)), rtol=1e-6)
+  np.testing.assert_allclose(got[4][0], -2.0 * np.asarray(got[0][0]), rtol=1e-6)
 
 
 @pytest.mark.parametrize("factors,message", [
@@ -81,17 +99,17 @@ def test_arm_factor_is_with_reward_factor(form, absorbing, relabel, replace):
     (("1",), "finite real numbers"),
     ("1,0", "sequence of numbers"),
 ])
-def test_bad_reward_factors_are_refused(pendulum_demos, factors, message):
+def test_bad_reward_factors_are_refused(goal_demos, factors, message):
   with pytest.raises(ConfigError, match=message):
-    train.train(tiny(pendulum_demos), reward_factors=factors)
+    train.train(_goal(goal_demos), reward_factors=factors)
 
 
 ARMS_ALGOS = "swil, sac, gail, gail-sn, dac, airl, pwil"   # the off-policy learner's
 
 
 @pytest.mark.parametrize("algo", ["gail-ppo", "bc"])
-def test_reward_factors_need_the_offpolicy_learner(pendulum_demos, algo):
-  cfg = dataclasses.replace(tiny(pendulum_demos), algo=algo)
+def test_reward_factors_need_the_offpolicy_learner(goal_demos, algo):
+  cfg = dataclasses.replace(_goal(goal_demos), algo=algo)
   with pytest.raises(ConfigError, match=f"algo must be one of {ARMS_ALGOS}, got '{algo}'"):
     train.validate(cfg, reward_factors=(1.0, -1.0))
   with pytest.raises(ConfigError, match="algo must be one of"):
@@ -139,68 +157,6 @@ def test_every_reward_is_scaled_offset_and_factored_in_one_place(algo):
     np.testing.assert_array_equal(shaped.observe(state, t, ctx)[1], t.reward)
 
 
-def test_arms_program_equals_separate_runs_and_resumes(goal_demos, x64, tmp_path):
-  """2 arms x 2 seeds in one program (run a * 2 + j: arm a, seed j of a sweep from seed 0).
-  Run 3 (arm -1.0, seed 1) is the config with its reward flipped by `with_reward_factor`
-  and seed 1, run alone: one comparison that a wrong seed (keys of another run) or a wrong
-  arm (factor) would fail. float64: in float32, batched (vmapped) matmuls reassociate sums
-  and ~100 Adam steps amplify that to ~1e-2 relative. point_goal (swil_jax/probe.py, pure
-  jax.numpy) rather than inverted_pendulum: the same programs compile in ~6 s instead of
-  ~30 s (measured, 2-core CPU), and the plumbing checked here does not depend on the env."""
-  # relabel False: the reward is stored at collection, so the factor must already be in
-  # place for the prefill inside init.
-  cfg = tiny(goal_demos, env=GOAL_ENV, total_steps=456, log_every=100, eval_every=100,
-             checkpoint_every=100)
-  cfg = dataclasses.replace(cfg, reward=dataclasses.replace(cfg.reward, relabel=False,
-                                                            offset=0.1))
-  factors = (1.0, -1.0)
-  arms = train.train(cfg, seeds=2, reward_factors=factors, out_dir=str(tmp_path / "full"))
-  assert arms.eval_returns.shape == (4, 4)
-  keys = ("q_loss", "policy_loss", "reward_mean", "disc_loss", "alpha", "q_mean")
-  assert len(arms.metrics) == 2
-  for m in arms.metrics:
-    for k, v in m.items():
-      assert np.all(np.isfinite(v)), k
-    for k in keys:
-      assert len(m[k + "_per_seed"]) == 4, k
-  last = arms.metrics[-1]
-  # The two seeds of an arm really differ.
-  assert last["q_loss_per_seed"][0] != last["q_loss_per_seed"][1]
-  assert last["q_loss_per_seed"][2] != last["q_loss_per_seed"][3]
-  alone = train.train(config.with_reward_factor(dataclasses.replace(cfg, seed=1), -1.0), seeds=1)
-  assert len(alone.metrics) == 2
-  # Measured: metrics agree to 7e-8 relative, eval returns to 4e-7 relative and params to
-  # 1.1e-7 absolute (flax keeps the params in float32 under x64: float32 rounding).
-  for ma, ms in zip(arms.metrics, alone.metrics):
-    for k in keys:
-      np.testing.assert_allclose(ma[k + "_per_seed"][3], ms[k + "_per_seed"][0], rtol=1e-6,
-                                 atol=1e-7, err_msg=k)
-    np.testing.assert_allclose(ma["eval_return_per_seed"][3], ms["eval_return_per_seed"][0],
-                               rtol=1e-6)
-  np.testing.assert_allclose(arms.eval_returns[3], alone.eval_returns[0], rtol=1e-6)
-  pa = jax.tree.map(lambda x: np.asarray(x[3]), arms.policy_params)
-  ps = jax.tree.map(lambda x: np.asarray(x[0]), alone.policy_params)
-  jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7), pa, ps)
-  # the two arms really differ: opposite rewards from the same seed
-  assert np.sign(last["reward_mean_per_seed"][0]) == -np.sign(last["reward_mean_per_seed"][2])
-  # recorded; a resumed arms run equals the uninterrupted one
-  stored = json.loads((tmp_path / "full" / "config.json").read_text())
-  assert stored["seeds"] == 2 and stored["reward_factors"] == [1.0, -1.0]
-  summary = json.loads((tmp_path / "full" / "summary.json").read_text())
-  assert summary["reward_factors"] == [1.0, -1.0]
-  assert len(summary["eval_return_mean_per_seed"]) == 4
-  assert json.loads((tmp_path / "full" / "policy.json").read_text())["seeds"] == 4
-  part = str(tmp_path / "part")
-  train.train(cfg, seeds=2, reward_factors=factors, out_dir=part, stop_after_chunks=1)
-  with pytest.raises(ConfigError, match="reward_factors: stored"):
-    train.train(cfg, seeds=2, reward_factors=(1.0, 0.0), out_dir=part, resume=True)
-  resumed = train.train(cfg, seeds=2, reward_factors=factors, out_dir=part, resume=True)
-  assert _resumed_from(tmp_path / "part") == [1]   # restored chunk 1, not started over
-  assert strip_time(resumed.metrics) == strip_time(arms.metrics)
-  np.testing.assert_array_equal(resumed.eval_returns, arms.eval_returns)
-  np.testing.assert_array_equal(jnp.asarray(resumed.state.imitation.factor), [1, 1, -1, -1])
-
-
 @pytest.mark.parametrize("relabel,replace", [(False, False), (True, False), (False, True),
                                              (True, True)])
 def test_env_factor_adds_the_env_reward(relabel, replace):
@@ -236,9 +192,9 @@ def test_env_factor_adds_the_env_reward(relabel, replace):
     ((1.0,), (float("nan"),), "env_reward_factors must be finite"),
     ((1.0,), (), "env_reward_factors must hold at least one"),
 ])
-def test_bad_env_reward_factors_are_refused(pendulum_demos, factors, env, message):
+def test_bad_env_reward_factors_are_refused(goal_demos, factors, env, message):
   with pytest.raises(ConfigError, match=message):
-    train.train(tiny(pendulum_demos), reward_factors=factors, env_reward_factors=env)
+    train.train(_goal(goal_demos), reward_factors=factors, env_reward_factors=env)
 
 
 def _resumed_from(run_dir) -> list[int]:
@@ -247,47 +203,118 @@ def _resumed_from(run_dir) -> list[int]:
   return [e["resumed_from_chunk"] for e in events if e.get("resumed")]
 
 
-def test_env_reward_arm_is_recorded_and_resumes(goal_demos, tmp_path):
-  """The reference arm (SWIL reward x 0 + env reward x 1) beside a SWIL arm: its stored
-  rewards are the env's (the reward statistics of the arm are those of the env reward
-  logged while training), and the factors are recorded; a run cut after its first chunk
-  resumes from that chunk's checkpoint with both arms' factors, bitwise the uninterrupted
-  run."""
-  cfg = tiny(goal_demos, env=GOAL_ENV, total_steps=456, log_every=100, eval_every=100,
-             checkpoint_every=100)
-  cfg = dataclasses.replace(cfg, reward=dataclasses.replace(cfg.reward, relabel=False))
-  kw = dict(seeds=1, reward_factors=(1.0, 0.0), env_reward_factors=(0.0, 1.0))
-  full = train.train(cfg, out_dir=str(tmp_path / "full"), **kw)
-  np.testing.assert_array_equal(jnp.asarray(full.state.imitation.env_factor), [0.0, 1.0])
-  # run 1 stores the env reward: its replay rewards are its training env rewards
+CONTROLS = "zero,flipped,sac"
+
+
+@pytest.fixture(scope="module")
+def arms_run(goal_demos, tmp_path_factory):
+  """The `--controls zero,flipped,sac` program (arms swil, reward zeroed, sign-flipped, SAC
+  on the env reward: factors (1, 0, -1, 0), env factors (0, 0, 0, 1)) x 2 seeds of `_goal`
+  with the reward stored at collection (relabel off) and offset 0.1, trained by train()
+  into run directory `full`, and the same run cut after its first chunk into `part` (each
+  test resumes its own copy). One program for the three tests below: the CLI run of the
+  third compiles nothing new. Returns (cfg, train()'s arms keywords, the full run's
+  TrainResult, full, part)."""
+  cfg = _goal(goal_demos, relabel=False, offset=0.1)
+  factors, env = config.control_arms(CONTROLS)
+  kw = dict(seeds=2, reward_factors=factors, env_reward_factors=env)
+  root = tmp_path_factory.mktemp("arms")
+  full = train.train(cfg, out_dir=str(root / "full"), **kw)
+  train.train(cfg, out_dir=str(root / "part"), stop_after_chunks=1, **kw)
+  return cfg, kw, full, root / "full", root / "part"
+
+
+def test_arms_program_equals_separate_runs_and_resumes(arms_run, tmp_path):
+  """4 arms x 2 seeds in one program (run a * 2 + j: arm a, seed j of a sweep from seed 0).
+  Run 5 (arm -1.0, seed 1) is the config with its reward flipped by `with_reward_factor`
+  and seed 1, run alone: one comparison that a wrong seed (keys of another run) or a wrong
+  arm (factor) would fail. The reward is stored at collection (relabel off), so the factor
+  must already be in place for the prefill inside init; the offset is flipped with the
+  scale. A run cut after its first chunk resumes bitwise, with its factors."""
+  cfg, kw, arms, full_dir, part_dir = arms_run
+  assert arms.eval_returns.shape == (8, 4)
+  keys = ("q_loss", "policy_loss", "reward_mean", "disc_loss", "alpha", "q_mean")
+  assert len(arms.metrics) == 2
+  for m in arms.metrics:
+    for k, v in m.items():
+      assert np.all(np.isfinite(v)), k
+    for k in keys:
+      assert len(m[k + "_per_seed"]) == 8, k
+  last = arms.metrics[-1]
+  # The two seeds of an arm really differ (~15% in q_loss).
+  for a in range(4):
+    assert last["q_loss_per_seed"][2 * a] != last["q_loss_per_seed"][2 * a + 1]
+  alone = train.train(config.with_reward_factor(dataclasses.replace(cfg, seed=1), -1.0), seeds=1)
+  assert len(alone.metrics) == 2
+  # Float32, vmapped over 8 runs vs run alone: other rounding only. Measured at these 16x16
+  # widths: metrics agree to 7e-8 relative, eval returns to 2.2e-6 relative, params to
+  # 2.7e-6 absolute; another seed's or arm's figures differ by percents.
+  for ma, ms in zip(arms.metrics, alone.metrics):
+    for k in keys:
+      np.testing.assert_allclose(ma[k + "_per_seed"][5], ms[k + "_per_seed"][0], rtol=1e-5,
+                                 atol=1e-7, err_msg=k)
+    np.testing.assert_allclose(ma["eval_return_per_seed"][5], ms["eval_return_per_seed"][0],
+                               rtol=1e-4)
+  np.testing.assert_allclose(arms.eval_returns[5], alone.eval_returns[0], rtol=1e-4)
+  pa = jax.tree.map(lambda x: np.asarray(x[5]), arms.policy_params)
+  ps = jax.tree.map(lambda x: np.asarray(x[0]), alone.policy_params)
+  jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4), pa, ps)
+  # the arms really differ: opposite rewards from the same seed, none from the zeroed arm
+  assert np.sign(last["reward_mean_per_seed"][0]) == -np.sign(last["reward_mean_per_seed"][4])
+  assert last["reward_mean_per_seed"][2:4] == [0.0, 0.0]
+  # recorded; a resumed arms run equals the uninterrupted one
+  stored = json.loads((full_dir / "config.json").read_text())
+  assert stored["seeds"] == 2 and stored["reward_factors"] == [1.0, 0.0, -1.0, 0.0]
+  summary = json.loads((full_dir / "summary.json").read_text())
+  assert summary["reward_factors"] == [1.0, 0.0, -1.0, 0.0]
+  assert len(summary["eval_return_mean_per_seed"]) == 8
+  assert json.loads((full_dir / "policy.json").read_text())["seeds"] == 8
+  part = tmp_path / "part"
+  shutil.copytree(part_dir, part)
+  with pytest.raises(ConfigError, match="reward_factors: stored"):
+    train.train(cfg, out_dir=str(part), resume=True,
+                **dict(kw, reward_factors=(1.0, 0.0, 1.0, 0.0)))
+  resumed = train.train(cfg, out_dir=str(part), resume=True, **kw)
+  assert _resumed_from(part) == [1]   # restored chunk 1, not started over
+  assert strip_time(resumed.metrics) == strip_time(arms.metrics)
+  np.testing.assert_array_equal(resumed.eval_returns, arms.eval_returns)
+  np.testing.assert_array_equal(np.asarray(resumed.state.replay.data.reward),
+                                np.asarray(arms.state.replay.data.reward))
+  np.testing.assert_array_equal(jnp.asarray(resumed.state.imitation.factor),
+                                [1, 1, 0, 0, -1, -1, 0, 0])
+  np.testing.assert_array_equal(jnp.asarray(resumed.state.imitation.env_factor),
+                                [0.0] * 6 + [1.0] * 2)
+
+
+def test_env_reward_arm_stores_the_env_reward_and_is_recorded(arms_run):
+  """The reference arm (SWIL reward x 0 + env reward x 1, runs 6 and 7) beside the SWIL
+  arm (runs 0 and 1): its stored rewards are the env's (the reward statistics of the arm
+  are those of the env reward logged while training), and the factors are recorded. (A
+  resume restores them: test_arms_program_equals_separate_runs_and_resumes.)"""
+  _, _, full, full_dir, _ = arms_run
+  np.testing.assert_array_equal(jnp.asarray(full.state.imitation.env_factor),
+                                [0.0] * 6 + [1.0] * 2)
+  # runs 6, 7 store the env reward: their replay rewards are their training env rewards
   data = full.state.replay.data
-  size = int(np.asarray(full.state.replay.size)[1])
   from swil_jax import probe
-  next_x = np.asarray(data.next_observation[1, :size, 0])
-  np.testing.assert_allclose(np.asarray(data.reward[1, :size]),
-                             np.exp(-np.square((next_x - probe.TARGET) / probe.WIDTH)),
-                             rtol=1e-5, atol=1e-6)   # point_goal's env reward of x'
-  assert np.std(np.asarray(data.reward[1, :size])) > 0
+  for run in (6, 7):
+    size = int(np.asarray(full.state.replay.size)[run])
+    next_x = np.asarray(data.next_observation[run, :size, 0])
+    np.testing.assert_allclose(np.asarray(data.reward[run, :size]),
+                               np.exp(-np.square((next_x - probe.TARGET) / probe.WIDTH)),
+                               rtol=1e-5, atol=1e-6)   # point_goal's env reward of x'
+    assert np.std(np.asarray(data.reward[run, :size])) > 0
   last = full.metrics[-1]
-  assert last["reward_mean_per_seed"][1] != last["reward_mean_per_seed"][0]
+  assert last["reward_mean_per_seed"][6] != last["reward_mean_per_seed"][0]
   # the stored reward's across-env correlation with the env reward: 1 for the arm that
   # stores the env reward; the SWIL arm's is some other value in [-1, 1]
   corr = last["reward_env_corr_per_seed"]
-  np.testing.assert_allclose(corr[1], 1.0, rtol=1e-4)
-  assert -1.0 <= corr[0] < 0.99
-  stored = json.loads((tmp_path / "full" / "config.json").read_text())
-  assert stored["env_reward_factors"] == [0.0, 1.0]
-  summary = json.loads((tmp_path / "full" / "summary.json").read_text())
-  assert summary["env_reward_factors"] == [0.0, 1.0]
-  part = tmp_path / "part"
-  train.train(cfg, out_dir=str(part), stop_after_chunks=1, **kw)
-  resumed = train.train(cfg, out_dir=str(part), resume=True, **kw)
-  assert _resumed_from(part) == [1]   # restored chunk 1, not started over
-  assert len(full.metrics) == 2 and strip_time(resumed.metrics) == strip_time(full.metrics)
-  np.testing.assert_array_equal(resumed.eval_returns, full.eval_returns)
-  np.testing.assert_array_equal(np.asarray(resumed.state.replay.data.reward),
-                                np.asarray(data.reward))
-  np.testing.assert_array_equal(jnp.asarray(resumed.state.imitation.env_factor), [0.0, 1.0])
+  np.testing.assert_allclose(corr[6:8], 1.0, rtol=1e-4)
+  assert all(-1.0 <= c < 0.99 for c in corr[0:2]), corr
+  stored = json.loads((full_dir / "config.json").read_text())
+  assert stored["env_reward_factors"] == [0.0, 0.0, 0.0, 1.0]
+  summary = json.loads((full_dir / "summary.json").read_text())
+  assert summary["env_reward_factors"] == [0.0, 0.0, 0.0, 1.0]
 
 
 def _cli(capsys, *argv) -> tuple[int, str, str]:
@@ -301,20 +328,22 @@ def _cli(capsys, *argv) -> tuple[int, str, str]:
   return code, out, err
 
 
-def test_controls_flag_runs_the_arms_and_resume_keeps_them(goal_demos, tmp_path, capsys):
+def test_controls_flag_runs_the_arms_and_resume_keeps_them(arms_run, tmp_path, capsys):
   """`--controls zero,flipped,sac` on the probe env: one program of 4 arms (swil, reward
-  zeroed, sign-flipped, SAC on the env reward), recorded in config.json; summary.json, the
+  zeroed, sign-flipped, SAC on the env reward), the run of train(reward_factors=...,
+  env_reward_factors=...) (the same metrics), recorded in config.json; summary.json, the
   printed summary and swil_jax.plot split every per-seed figure by arm; --resume of a cut
   run continues it with its arms (metrics equal to the uninterrupted run's)."""
   from swil_jax import plot
-  cfg = tiny(goal_demos, env=GOAL_ENV, total_steps=456, log_every=100, eval_every=100,
-             checkpoint_every=100)
+  cfg, kw, _, train_dir, part_dir = arms_run
   cfg_file = tmp_path / "probe.json"
   cfg_file.write_text(json.dumps(dataclasses.asdict(cfg)))
   full = tmp_path / "full"
-  code, out, err = _cli(capsys, "--config", cfg_file, "--controls", "zero,flipped,sac",
+  code, out, err = _cli(capsys, "--config", cfg_file, "--controls", CONTROLS,
                         "--seeds", 2, "--out", full, "--no-progress")
   assert code == 0, err[-2000:]
+  lines = lambda d: [json.loads(x) for x in (d / "metrics.jsonl").read_text().splitlines()]
+  assert len(lines(full)) == 2 and strip_time(lines(full)) == strip_time(lines(train_dir))
   stored = json.loads((full / "config.json").read_text())
   assert (stored["seeds"], stored["reward_factors"], stored["env_reward_factors"]) == (
       2, [1.0, 0.0, -1.0, 0.0], [0.0, 0.0, 0.0, 1.0])
@@ -336,16 +365,15 @@ def test_controls_flag_runs_the_arms_and_resume_keeps_them(goal_demos, tmp_path,
   assert plot.plot_runs([full], tmp_path / "arms.png").stat().st_size > 0
   # a cut run resumes with its arms; --controls with --resume is refused (stored ones rule)
   part = tmp_path / "part"
-  factors, env = config.control_arms("zero,flipped,sac")
-  train.train(cfg, seeds=2, reward_factors=factors, env_reward_factors=env,
-              out_dir=str(part), stop_after_chunks=1)
+  shutil.copytree(part_dir, part)
   code, _, err = _cli(capsys, "--resume", "--out", part, "--controls")
   assert code == 2 and "drop --controls" in err
   with pytest.raises(ConfigError, match="env_reward_factors: stored"):
-    train.train(cfg, out_dir=str(part), resume=True, seeds=2, reward_factors=factors)
+    train.train(cfg, out_dir=str(part), resume=True, seeds=2,
+                reward_factors=kw["reward_factors"])
   code, _, err = _cli(capsys, "--resume", "--out", part, "--no-progress")
   assert code == 0, err[-2000:]
-  lines = lambda d: [json.loads(x) for x in (d / "metrics.jsonl").read_text().splitlines()]
+  assert _resumed_from(part) == [1]
   assert strip_time(lines(part)) == strip_time(lines(full))
   assert json.loads((part / "summary.json").read_text())["arms"] == summary["arms"]
 

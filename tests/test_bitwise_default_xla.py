@@ -3,7 +3,7 @@
 The suite compiles at `--xla_backend_optimization_level=0` (tests/conftest.py), so its other
 bitwise checks test programs that a user's run does not execute. Here a fresh Python with
 the caller's XLA_FLAGS removed (XLA's defaults, as `python -m swil_jax.train` runs) trains a
-tiny SWIL run on point_goal three times: uninterrupted; cut after its first chunk
+tiny SWIL run on point_goal (16x16 nets) three times: uninterrupted; cut after its first chunk
 (`stop_after_chunks`); resumed from that chunk's checkpoint. Metrics (wall time aside),
 eval returns and every leaf of the final train state must be equal.
 """
@@ -16,7 +16,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 SCRIPT = r"""
-import json, os, sys
+import dataclasses, json, os, sys
 import jax, numpy as np
 sys.path.insert(0, sys.argv[2])   # tests/: conftest's GOAL_ENV, test_train's tiny config
 from test_train import strip_time, tiny
@@ -27,6 +27,11 @@ from swil_jax.checkpoint import is_key
 out = sys.argv[1]
 cfg = tiny(sys.argv[3], env=GOAL_ENV, total_steps=456, log_every=100, eval_every=100,
            checkpoint_every=100)
+# 16x16 actor, critics and projection net: the bitwise resume does not depend on the widths,
+# and at 256x256 running the updates was a large part of a tiny run's time.
+cfg = dataclasses.replace(
+    cfg, sac=dataclasses.replace(cfg.sac, policy_hidden=(16, 16), q_hidden=(16, 16)),
+    disc=dataclasses.replace(cfg.disc, hidden=(16, 16)))
 full = train.train(cfg, out_dir=out + "/full")
 train.train(cfg, out_dir=out + "/part", stop_after_chunks=1)
 resumed = train.train(cfg, out_dir=out + "/part", resume=True)
