@@ -159,14 +159,20 @@ def _gated(cli, gate_at: int, *args) -> subprocess.Popen:
 
 
 def test_a_second_trainer_on_a_live_run_dir_is_refused_and_the_first_finishes(
-    cli, short_config, tmp_path):
+    cli, short_config, tmp_path, capsys):
+  """The second trainer is this process (`cli.main`): it is refused at the lock, before
+  any env is built or program compiled, so a fresh process would only add its imports."""
+  from swil_jax import cli as cli_mod
   run = tmp_path / "run"
   first = _gated(cli, 1, "--config", short_config, "--out", run)
   try:
     assert (run / LOCK_FILE).read_text().split()[0] == str(first.pid)
     before = _snapshot(run)
     for args in (["--config", short_config, "--out", run], ["--resume", "--out", run]):
-      rc, out, err = cli.run(*args, timeout=120)
+      capsys.readouterr()
+      with pytest.raises(SystemExit) as e:
+        cli_mod.main(["--no-progress"] + [str(a) for a in args])
+      rc, err = e.value.code, capsys.readouterr().err
       assert rc == 2 and err.splitlines()[-1] == (
           f"error: run directory {run} is in use by another trainer, pid {first.pid}; wait "
           "for it to end or stop it (then continue with --resume), or choose another --out "
