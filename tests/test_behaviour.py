@@ -41,16 +41,18 @@ def test_bootstrap_ci_against_hand_computed_cases():
 
 @pytest.fixture(scope="module")
 def hopper():
-  return rollout.make_env(EnvConfig(name="hopper", backend="positional"))
+  """Positional hopper and its base env's jitted reset (raw keys) and step, shared by the
+  tests below (each compiled once)."""
+  env = rollout.make_env(EnvConfig(name="hopper", backend="positional"))
+  return env, jax.jit(env.unwrapped.reset), jax.jit(env.unwrapped.step)
 
 
 def test_forward_velocity_index_reads_the_root_x_velocity(hopper):
   """obs[FORWARD_VELOCITY_OBS_INDEX] is the root's x velocity: its mean over an episode
   equals the root's displacement / time (Brax's own x_velocity metric, averaged)."""
+  _, reset, step = hopper
   idx = rollout.FORWARD_VELOCITY_OBS_INDEX["hopper"]
-  base = hopper.unwrapped
-  state = base.reset(jax.random.key(0))
-  step = jax.jit(base.step)
+  state = reset(jax.random.key_data(jax.random.key(0)))
   obs_v, metric_v = [], []
   for i in range(30):
     state = step(state, jnp.full((3,), 0.3 * np.sin(i / 3.0)))
@@ -63,29 +65,34 @@ def test_forward_velocity_index_reads_the_root_x_velocity(hopper):
 
 
 def test_evaluate_behaviour_counts_steps_and_averages_velocity(hopper):
-  """A policy that falls: lengths equal evaluate_episodes'; the velocity is the mean of
-  obs[idx] over the steps each episode took (recomputed by hand for one episode)."""
+  """A policy that falls: returns and lengths are those of a Python loop over the base env
+  (each episode until its first done; tests/test_rollout.py checks evaluate_episodes
+  against the same loop), the velocity the mean of obs[idx] over the observations each
+  episode acted on."""
+  env, reset, step = hopper
   idx = rollout.FORWARD_VELOCITY_OBS_INDEX["hopper"]
   policy = lambda obs: jnp.ones((obs.shape[0], 3))
   key = jax.random.key(3)
   ret, length, vel = jax.jit(lambda k: rollout.evaluate_behaviour(
-      hopper, policy, k, num_episodes=3, episode_length=200, velocity_index=idx))(key)
-  ret2, length2 = rollout.evaluate_episodes(hopper, policy, key, num_episodes=3,
-                                            episode_length=200)
-  np.testing.assert_array_equal(length, length2)
-  # the same episodes; the two programs fuse the physics differently (measured: 6e-5
-  # relative after ~120 steps)
-  np.testing.assert_allclose(ret, ret2, rtol=5e-4)
-  assert np.all(np.asarray(length) < 200)   # full throttle falls
-  base = hopper.unwrapped
-  state = jax.vmap(base.reset)(jax.random.key_data(jax.random.split(key, 3)))
-  state = jax.tree.map(lambda x: x[0], state)
-  step = jax.jit(base.step)
-  seen = []
-  for _ in range(int(length[0])):
-    seen.append(float(state.obs[idx]))
-    state = step(state, jnp.ones((3,)))
-  np.testing.assert_allclose(float(vel[0]), np.mean(seen), rtol=1e-3, atol=1e-4)
+      env, policy, k, num_episodes=3, episode_length=200, velocity_index=idx))(key)
+  want_ret, want_len, want_vel = [], [], []
+  for k in jax.random.key_data(jax.random.split(key, 3)):
+    state, total, seen = reset(k), 0.0, []
+    for _ in range(200):
+      seen.append(float(state.obs[idx]))
+      state = step(state, jnp.ones((3,)))
+      total += float(state.reward)
+      if float(state.done):
+        break
+    want_ret.append(total)
+    want_len.append(len(seen))
+    want_vel.append(np.mean(seen))
+  np.testing.assert_array_equal(length, want_len)
+  assert max(want_len) < 200   # full throttle falls: the done mask was exercised
+  # the same episodes; the scan and the one-step program fuse the physics differently
+  # (measured: returns 6e-8 relative, velocities 7e-8 apart, episodes of 93-97 steps)
+  np.testing.assert_allclose(ret, want_ret, rtol=1e-5)
+  np.testing.assert_allclose(vel, want_vel, rtol=1e-5, atol=1e-6)
 
 
 def test_demo_behaviour_of_the_shipped_hopper_demos():

@@ -166,14 +166,20 @@ def _batch(key, b=32, o=3, a=2):
                     termination=jnp.zeros((b,)), truncation=jnp.zeros((b,)))
 
 
+_SAC_RUNS = {}   # cfg -> the states of its longest run so far: tests share one compile
+
+
 def _sac_steps(cfg, steps):
-  nets = sac.make_networks(3, 2, cfg)
-  state = sac.init(nets, jax.random.key(0), cfg)
-  upd = jax.jit(lambda s, b, k: sac.update(nets, s, b, k, cfg)[0])
-  states = [state]
-  for i in range(steps):
+  """The states of `steps` jitted SAC updates from one init (state 0 first); a run of a
+  config already run is its first states, extended where needed."""
+  if cfg not in _SAC_RUNS:
+    nets = sac.make_networks(3, 2, cfg)
+    upd = jax.jit(lambda s, b, k: sac.update(nets, s, b, k, cfg)[0])
+    _SAC_RUNS[cfg] = (upd, [sac.init(nets, jax.random.key(0), cfg)])
+  upd, states = _SAC_RUNS[cfg]
+  for i in range(len(states) - 1, steps):
     states.append(upd(states[-1], _batch(jax.random.key(10 + i)), jax.random.key(100 + i)))
-  return states
+  return states[:steps + 1]
 
 
 def test_alpha_lr_none_is_tied_to_q_lr():
@@ -212,10 +218,13 @@ def test_static_actor_schedule_equals_the_run_time_one():
   nets = sac.make_networks(O, A, cfg)
   state = sac.init(nets, jax.random.key(0), cfg)
   runtime = _sac_steps(cfg, 4)
+  upd = jax.jit(lambda s, b, k, actor_step: sac.update(nets, s, b, k, cfg,
+                                                       actor_step=actor_step)[0],
+                static_argnums=3)
   static = [state]
   for i in range(4):
-    static.append(sac.update(nets, static[-1], _batch(jax.random.key(10 + i)),
-                             jax.random.key(100 + i), cfg, actor_step=i % 2 == 0)[0])
+    static.append(upd(static[-1], _batch(jax.random.key(10 + i)), jax.random.key(100 + i),
+                      i % 2 == 0))
   for i in (1, 3):   # critic-only: the actor's side untouched, bit for bit
     for part in ("policy_params", "policy_opt_state", "log_alpha", "alpha_opt_state"):
       for x, y in zip(jax.tree.leaves(getattr(static[i + 1], part)),
@@ -225,8 +234,8 @@ def test_static_actor_schedule_equals_the_run_time_one():
     np.testing.assert_allclose(np.asarray(a, np.float64), np.asarray(b, np.float64),
                                rtol=1e-5, atol=1e-6)
   assert int(static[-1].steps) == 4
-  _, m = sac.update(nets, state, _batch(jax.random.key(3)), jax.random.key(4), cfg,
-                    actor_step=False)
+  _, m = jax.eval_shape(lambda s, b, k: sac.update(nets, s, b, k, cfg, actor_step=False),
+                        state, _batch(jax.random.key(3)), jax.random.key(4))
   assert "policy_loss" not in m and "q_loss" in m
   with pytest.raises(ValueError, match="policy_delay 1"):
     sac.update(nets, state, _batch(jax.random.key(3)), jax.random.key(4),
@@ -347,8 +356,9 @@ def test_absorbing_state_is_learned_as_non_expert():
   p_abs = float(projection.apply(nets, v, spaces.absorbing_features(O, A, "sa")[None])[0, 0])
   assert p_abs > float(jnp.max(state.cache.policy[0]))   # beyond the policy atoms
   t = make_transitions(jax.random.key(4), 4)
-  r_live = imit.reward(state, t, PolicyContext())
-  r_term = imit.reward(state, t._replace(termination=jnp.ones(4)), PolicyContext())
+  reward = jax.jit(lambda s, t: imit.reward(s, t, PolicyContext()))
+  r_live = reward(state, t)
+  r_term = reward(state, t._replace(termination=jnp.ones(4)))
   assert np.all(np.asarray(r_term) < np.asarray(r_live))
 
 
