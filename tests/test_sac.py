@@ -1,5 +1,6 @@
 """Tests for swil_jax.sac: probe problems (rejax style) and hand-checked steps."""
 import dataclasses
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -34,30 +35,71 @@ def _random_batch(key, *, reward, termination, truncation, obs_scale=1.0):
       truncation=jnp.full((BATCH,), truncation, jnp.float32))
 
 
-def _train(cfg, num_steps, *, reward, termination, truncation, obs_scale=1.0,
-           seed=0):
-  """num_steps SAC updates on fresh synthetic batches (one jitted scan)."""
-  nets = sac.make_networks(OBS, ACT, cfg)
-
-  @jax.jit
-  def run(key):
-    key_init, key_loop = jax.random.split(key)
-    state = sac.init(nets, key_init, cfg)
-
-    def body(state, key):
-      key_batch, key_update = jax.random.split(key)
-      batch = _random_batch(key_batch, reward=reward, termination=termination,
-                            truncation=truncation, obs_scale=obs_scale)
-      return sac.update(nets, state, batch, key_update, cfg)
-
-    return jax.lax.scan(body, state, jax.random.split(key_loop, num_steps))
-
-  state, metrics = run(jax.random.key(seed))
-  return nets, state, metrics
+NETS = sac.make_networks(OBS, ACT, SMALL)
 
 
-def _q_on_fresh_batch(nets, state, **batch_kw):
-  batch = _random_batch(jax.random.key(123), **batch_kw)
+class Probe(NamedTuple):
+  """The settings of one probe run. All of them are arguments of one compiled program
+  (`_probe_steps`), so the probes share its compile: the SACConfig that sac.update sees
+  holds them as traced scalars, which it uses only arithmetically (Adam's step sizes, the
+  TD target, the Polyak rate, the target entropy), the same math as Python floats.
+  The batch reward is const - quadratic * sum((a - 0.5)^2)."""
+  q_lr: float = SMALL.q_lr
+  policy_lr: float = SMALL.policy_lr
+  alpha_lr: float = SMALL.alpha_lr
+  discount: float = SMALL.discount
+  tau: float = SMALL.tau
+  target_entropy_scale: float = SMALL.target_entropy_scale
+  init_alpha: float = SMALL.init_alpha
+  reward_const: float = 0.0
+  reward_quadratic: float = 0.0
+  termination: float = 0.0
+  truncation: float = 0.0
+  obs_scale: float = 1.0
+
+
+PROBE_STEPS = 10   # SAC updates per call of the probe program
+
+
+@jax.jit
+def _probe_steps(probe, state, key):
+  """PROBE_STEPS SAC updates of `probe`'s settings on fresh synthetic batches."""
+  cfg = dataclasses.replace(SMALL, q_lr=probe.q_lr, policy_lr=probe.policy_lr,
+                            alpha_lr=probe.alpha_lr, discount=probe.discount, tau=probe.tau,
+                            target_entropy_scale=probe.target_entropy_scale)
+  reward = lambda a: (probe.reward_const
+                      - probe.reward_quadratic * jnp.sum(jnp.square(a - 0.5), axis=-1))
+
+  def body(state, key):
+    key_batch, key_update = jax.random.split(key)
+    batch = _random_batch(key_batch, reward=reward, termination=probe.termination,
+                          truncation=probe.truncation, obs_scale=probe.obs_scale)
+    return sac.update(NETS, state, batch, key_update, cfg)
+
+  return jax.lax.scan(body, state, jax.random.split(key, PROBE_STEPS))
+
+
+_init = jax.jit(lambda key: sac.init(NETS, key, SMALL))
+
+
+def _train(probe, num_steps, seed=0):
+  """num_steps SAC updates of `probe` (calls of the probe program), from sac.init with
+  log alpha = log(probe.init_alpha); the metrics of every update, in order."""
+  assert num_steps % PROBE_STEPS == 0
+  key_init, key_loop = jax.random.split(jax.random.key(seed))
+  state = _init(key_init)
+  state = state.replace(log_alpha=jnp.log(jnp.float32(probe.init_alpha)))
+  probe = Probe(*(jnp.float32(v) for v in probe))
+  metrics = []
+  for key in jax.random.split(key_loop, num_steps // PROBE_STEPS):
+    state, m = _probe_steps(probe, state, key)
+    metrics.append(m)
+  return NETS, state, jax.tree.map(lambda *x: np.concatenate(x), *metrics)
+
+
+def _q_on_fresh_batch(nets, state, probe):
+  batch = _random_batch(jax.random.key(123), reward=lambda a: jnp.zeros(a.shape[0]),
+                        termination=0.0, truncation=0.0, obs_scale=probe.obs_scale)
   return np.asarray(nets.q.apply(state.q_params, batch.observation,
                                  batch.action))
 
@@ -65,11 +107,9 @@ def _q_on_fresh_batch(nets, state, **batch_kw):
 def test_one_step_probe_learns_terminal_reward():
   # Single-state probe env: reward 2, termination 1: Q = 2.
   # Ignoring termination would give 2 / (1 - 0.9) = 20.
-  cfg = dataclasses.replace(SMALL, q_lr=3e-3, discount=0.9)
-  kw = dict(reward=lambda a: jnp.full(a.shape[0], 2.0), termination=1.0,
-            truncation=0.0, obs_scale=0.0)
-  nets, state, metrics = _train(cfg, 300, **kw)
-  q = _q_on_fresh_batch(nets, state, **kw)
+  probe = Probe(q_lr=3e-3, discount=0.9, reward_const=2.0, termination=1.0, obs_scale=0.0)
+  nets, state, metrics = _train(probe, 300)
+  q = _q_on_fresh_batch(nets, state, probe)
   assert q.shape == (BATCH, 2)
   np.testing.assert_allclose(q, 2.0, atol=0.1)
   np.testing.assert_allclose(metrics['target_q_mean'], 2.0, rtol=1e-6)
@@ -82,23 +122,21 @@ def test_discount_probe_bootstraps_through_truncation():
   # must not stop bootstrapping), gamma 0.5, alpha ~ 0: Q = 1 / (1 - 0.5) = 2.
   # Treating truncation as terminal would give 1; a wrong discount (e.g. 0.9)
   # 10.
-  cfg = dataclasses.replace(SMALL, q_lr=3e-3, discount=0.5, tau=0.5,
-                            init_alpha=1e-6, alpha_lr=0.0)
-  kw = dict(reward=lambda a: jnp.ones(a.shape[0]), termination=0.0,
-            truncation=1.0, obs_scale=0.0)
-  nets, state, _ = _train(cfg, 400, **kw)
-  np.testing.assert_allclose(_q_on_fresh_batch(nets, state, **kw), 2.0,
+  probe = Probe(q_lr=3e-3, discount=0.5, tau=0.5, init_alpha=1e-6, alpha_lr=0.0,
+                reward_const=1.0, termination=0.0, truncation=1.0, obs_scale=0.0)
+  nets, state, _ = _train(probe, 400)
+  np.testing.assert_allclose(_q_on_fresh_batch(nets, state, probe), 2.0,
                              atol=0.1)
 
 
 def test_actor_probe_finds_best_action():
   # Single-state bandit, reward -sum (a - 0.5)^2: the greedy action is 0.5
-  # per dimension (the initial policy's is ~0); small fixed alpha.
-  cfg = dataclasses.replace(SMALL, q_lr=3e-3, policy_lr=3e-3,
-                            init_alpha=1e-3, alpha_lr=0.0)
-  kw = dict(reward=lambda a: -jnp.sum(jnp.square(a - 0.5), axis=-1),
-            termination=1.0, truncation=0.0, obs_scale=0.0)
-  nets, state, _ = _train(cfg, 600, **kw)
+  # per dimension (the initial policy's is ~0); small fixed alpha. After 1000 updates the
+  # greedy action is within 0.075 of 0.5 on seeds 0-5 (measured); after 600 some seeds
+  # are still 0.1-0.15 short.
+  probe = Probe(q_lr=3e-3, policy_lr=3e-3, init_alpha=1e-3, alpha_lr=0.0,
+                reward_quadratic=1.0, termination=1.0, obs_scale=0.0)
+  nets, state, _ = _train(probe, 1000)
   action = sac.act(nets, state, jnp.zeros((1, OBS)), None, deterministic=True)
   np.testing.assert_allclose(action, 0.5, atol=0.1)
 
@@ -110,12 +148,10 @@ def test_alpha_moves_toward_target_entropy(scale):
   # alpha * (entropy - target). Target -2 (scale 1) is below the initial
   # entropy (log_std ~ -1.5 per dim) -> alpha falls; target +6 (scale -3)
   # is above it -> alpha rises.
-  cfg = dataclasses.replace(SMALL, policy_lr=0.0, alpha_lr=1e-2,
-                            init_alpha=0.5, target_entropy_scale=scale)
-  kw = dict(reward=lambda a: jnp.zeros(a.shape[0]), termination=1.0,
-            truncation=0.0)
+  probe = Probe(policy_lr=0.0, alpha_lr=1e-2, init_alpha=0.5, target_entropy_scale=scale,
+                termination=1.0)
   target = -scale * ACT
-  _, state, metrics = _train(cfg, 30, **kw)
+  _, state, metrics = _train(probe, 30)
   entropy, alpha = np.asarray(metrics['entropy']), np.asarray(metrics['alpha'])
   sign = np.sign(entropy[0] - target)
   assert sign == (-1.0 if scale < 0 else 1.0)
@@ -124,24 +160,30 @@ def test_alpha_moves_toward_target_entropy(scale):
   np.testing.assert_allclose(np.log(alpha[1]), np.log(0.5) - 1e-2 * sign,
                              atol=1e-6)
   # The entropy stays on the same side, so log_alpha moves by ~30 * lr (each
-  # Adam step is ~lr for a gradient of constant sign).
+  # Adam step is ~lr for a gradient of constant sign; the batch estimate of the
+  # entropy varies, so the steps are a little shorter or longer: measured 0.91-0.97
+  # of 30 lr for scale 1 and 1.02-1.03 for scale -3 on seeds 0-3).
   assert np.all(np.sign(entropy - target) == sign)
   moved = float(state.log_alpha) - np.log(0.5)
-  np.testing.assert_allclose(moved, -30 * 1e-2 * sign, rtol=0.05)
+  np.testing.assert_allclose(moved, -30 * 1e-2 * sign, rtol=0.1)
+
+
+# One jitted SAC update (tau 0.1), compiled once: the Polyak test's step and the
+# single-seed reference of the vmap test.
+POLYAK = dataclasses.replace(SMALL, tau=0.1)
+_update = jax.jit(sac.update, static_argnums=(0, 4))
 
 
 def test_target_update_is_polyak_by_hand():
-  cfg = dataclasses.replace(SMALL, tau=0.1)
-  nets = sac.make_networks(OBS, ACT, cfg)
-  state0 = sac.init(nets, jax.random.key(0), cfg)
+  nets, cfg = NETS, POLYAK
+  state0 = _init(jax.random.key(0))   # sac.init reads no tau: POLYAK's init is SMALL's
   # At init the target equals the online critic.
   for a, b in zip(jax.tree.leaves(state0.q_params),
                   jax.tree.leaves(state0.target_q_params)):
     np.testing.assert_array_equal(a, b)
   batch = _random_batch(jax.random.key(1), reward=lambda a: a[:, 0],
                         termination=0.0, truncation=0.0)
-  state1, _ = jax.jit(sac.update, static_argnums=(0, 4))(
-      nets, state0, batch, jax.random.key(2), cfg)
+  state1, _ = _update(nets, state0, batch, jax.random.key(2), cfg)
   for new_q, old_target, new_target in zip(
       jax.tree.leaves(state1.q_params), jax.tree.leaves(state0.target_q_params),
       jax.tree.leaves(state1.target_q_params)):
@@ -154,8 +196,7 @@ def test_target_update_is_polyak_by_hand():
 
 
 def test_log_prob_matches_formula_and_samples():
-  nets = sac.make_networks(OBS, ACT, SMALL)
-  state = sac.init(nets, jax.random.key(0), SMALL)
+  nets, state = NETS, _init(jax.random.key(0))
   obs = jax.random.normal(jax.random.key(1), (8, OBS))
   action, log_prob = sac.sample_and_log_prob(nets, state, obs,
                                              jax.random.key(2))
@@ -178,20 +219,22 @@ def test_log_prob_matches_formula_and_samples():
 def test_log_prob_is_a_density_on_the_box():
   # 1-D actions: the density integrates to 1 over (-1, 1).
   nets = sac.make_networks(OBS, 1, SMALL)
-  state = sac.init(nets, jax.random.key(3), SMALL)
   grid = np.linspace(-1 + 1e-6, 1 - 1e-6, 200001)
-  obs = jnp.broadcast_to(jax.random.normal(jax.random.key(4), (OBS,)),
-                         (grid.size, OBS))
-  density = np.exp(np.asarray(
-      sac.policy_log_prob(nets, state, obs, jnp.asarray(grid[:, None])),
-      np.float64))
+
+  @jax.jit   # one program instead of one per op on the 200001-point grid
+  def log_prob(actions):
+    state = sac.init(nets, jax.random.key(3), SMALL)
+    obs = jnp.broadcast_to(jax.random.normal(jax.random.key(4), (OBS,)),
+                           (actions.shape[0], OBS))
+    return sac.policy_log_prob(nets, state, obs, actions)
+
+  density = np.exp(np.asarray(log_prob(jnp.asarray(grid[:, None])), np.float64))
   np.testing.assert_allclose(np.trapezoid(density, grid), 1.0, atol=2e-3)
 
 
 def test_act_and_policy_fn():
-  nets = sac.make_networks(OBS, ACT, SMALL)
-  state = sac.init(nets, jax.random.key(0), SMALL)
-  obs = jax.random.normal(jax.random.key(1), (5, OBS))
+  nets, state = NETS, _init(jax.random.key(0))
+  obs = jax.random.normal(jax.random.key(1), (8, OBS))
   mean, _ = nets.policy.apply(state.policy_params, obs)
   det = sac.act(nets, state, obs, None, deterministic=True)
   np.testing.assert_allclose(det, jnp.tanh(mean), rtol=1e-6)
@@ -237,18 +280,22 @@ def test_normalizer_matches_numpy_and_disabled_is_identity():
 
 
 def test_vmap_over_seeds_matches_single_seed():
-  nets = sac.make_networks(OBS, ACT, SMALL)
+  nets, cfg = NETS, POLYAK
 
   def one(key):
     key_init, key_batch, key_update = jax.random.split(key, 3)
-    state = sac.init(nets, key_init, SMALL)
+    state = sac.init(nets, key_init, cfg)
     batch = _random_batch(key_batch, reward=lambda a: a[:, 0],
                           termination=0.0, truncation=0.0)
-    return sac.update(nets, state, batch, key_update, SMALL)
+    return sac.update(nets, state, batch, key_update, cfg)
 
   keys = jax.random.split(jax.random.key(9), 3)
   states, metrics = jax.jit(jax.vmap(one))(keys)
-  single_state, single_metrics = jax.jit(one)(keys[1])
+  # Seed 1 on its own: sac.init jitted unbatched, the batch op by op, the update jitted
+  # unbatched (the Polyak test's program).
+  key_init, key_batch, key_update = jax.random.split(keys[1], 3)
+  batch = _random_batch(key_batch, reward=lambda a: a[:, 0], termination=0.0, truncation=0.0)
+  single_state, single_metrics = _update(nets, _init(key_init), batch, key_update, cfg)
   for a, b in zip(jax.tree.leaves((states, metrics)),
                   jax.tree.leaves((single_state, single_metrics))):
     np.testing.assert_allclose(a[1], b, rtol=1e-5, atol=1e-6)
