@@ -1,13 +1,17 @@
 """Tests for swil_jax.policy on a real (tiny) run directory made by the trainer.
 
-The module fixture trains 2 seeds of plain SAC on positional inverted_pendulum with
-tiny networks (conftest.TINY_SAC; compile dominates: about half a minute of CPU).
-test_render reuses the same run directory, and test_trace_count the same compiled
-programs (persistent cache), when they run in the same session (conftest.XDIST_GROUPS
-puts the three files on one xdist worker).
+The session's tiny run (`tiny_run`) trains 2 seeds of plain SAC on positional
+inverted_pendulum with tiny networks (conftest.TINY_SAC; compile dominates: about a minute
+of CPU) once per process: test_render renders its run directory and test_trace_count
+checks the trace counts and the compiled pipeline of the same run, when they run in the
+same session (conftest.XDIST_GROUPS puts the three files on one xdist worker).
 """
+import collections
+import dataclasses
+import functools
 import json
 import shutil
+from typing import Any, NamedTuple
 
 import jax
 import numpy as np
@@ -17,7 +21,11 @@ from brax.envs.wrappers import training as brax_training
 from swil_jax import policy
 from swil_jax import rollout
 from swil_jax import sac
+from swil_jax import algorithms
+from swil_jax import pipeline
+from swil_jax import sharding
 from swil_jax import train
+from swil_jax.learners import offpolicy
 from conftest import TINY_SAC
 
 TINY = TINY_SAC   # 3 chunks of 32 env steps; the programs of test_trace_count.py
@@ -25,22 +33,70 @@ SEEDS = 2
 RUN_NAME = "tiny_sac_run"
 
 
+def counting(p: pipeline.Pipeline, counts: collections.Counter) -> pipeline.Pipeline:
+  """p with init, chunk and evaluate counting their traces into `counts`."""
+  def wrap(name, f):
+    @functools.wraps(f)   # the same name: jit's program (and its persistent-cache key) is f's
+    def counted(*args):
+      counts[name] += 1   # runs once per trace, never in the compiled program
+      return f(*args)
+    return counted
+  return p._replace(init=wrap("init", p.init), chunk=wrap("chunk", p.chunk),
+                    evaluate=wrap("evaluate", p.evaluate))
+
+
+class TinyRun(NamedTuple):
+  """The session's tiny run: its directory, what train() returned, the traces of the
+  pipeline's functions during train() (test_trace_count.py) and the compiled pipeline
+  train() ran (jit(vmap(.)) of the counting functions: later traces count on)."""
+  path: Any
+  result: train.TrainResult
+  traces: dict
+  counts: collections.Counter
+  pipe: pipeline.Pipeline
+
+
+_TINY_RUN = []   # the process's TinyRun, once trained
+
+
+def counting_train(cfg, monkeypatch, **kw):
+  """train.train(cfg, **kw) with its pipeline's functions counting their traces:
+  (TrainResult, the Counter, the compiled pipeline)."""
+  counts, compiled = collections.Counter(), []
+  make = offpolicy.make_train
+  counted = lambda *a, **k: counting(make(*a, **k), counts)
+  monkeypatch.setattr(offpolicy, "make_train", counted)
+  # What train() builds with: the learner of cfg's row of the algorithm table.
+  row = algorithms.TABLE[cfg.algo]
+  monkeypatch.setitem(algorithms.TABLE, cfg.algo, dataclasses.replace(
+      row, learner=dataclasses.replace(row.learner, build=counted)))
+  compile_pipeline = sharding.compile_pipeline
+  monkeypatch.setattr(sharding, "compile_pipeline",
+                      lambda *a, **k: compiled.append(compile_pipeline(*a, **k)) or compiled[-1])
+  result = train.train(cfg, **kw)
+  assert len(compiled) == 1
+  return result, counts, compiled[0]
+
+
+def tiny_run(tmp_path_factory) -> TinyRun:
+  """The session's tiny run (TINY, SEEDS seeds, a run directory), trained on first use."""
+  if not _TINY_RUN:
+    path = tmp_path_factory.getbasetemp() / RUN_NAME
+    with pytest.MonkeyPatch.context() as mp:
+      result, counts, pipe = counting_train(TINY, mp, seeds=SEEDS, out_dir=str(path))
+    _TINY_RUN.append(TinyRun(path, result, dict(counts), counts, pipe))
+  return _TINY_RUN[0]
+
+
 def tiny_run_dir(tmp_path_factory):
-  """The session's tiny run directory, trained on first use; (path, TrainResult or None)."""
-  path = tmp_path_factory.getbasetemp() / RUN_NAME
-  if (path / "policy.json").is_file():
-    return path, None
-  result = train.train(TINY, seeds=SEEDS, out_dir=str(path))
-  return path, result
+  """The session's tiny run directory."""
+  return tiny_run(tmp_path_factory).path
 
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-  path, result = tiny_run_dir(tmp_path_factory)
-  if result is None:   # made earlier in this session without keeping the state: redo
-    path = tmp_path_factory.mktemp("policy_run") / RUN_NAME
-    result = train.train(TINY, seeds=SEEDS, out_dir=str(path))
-  return path, result
+  r = tiny_run(tmp_path_factory)
+  return r.path, r.result
 
 
 def _seed_state(result, i):

@@ -110,7 +110,7 @@ def test_render_three_frames(tmp_path, gl):
 
 def test_cli_on_trained_run(tmp_path, tmp_path_factory, gl):
   from test_policy import tiny_run_dir
-  run_dir, _ = tiny_run_dir(tmp_path_factory)
+  run_dir = tiny_run_dir(tmp_path_factory)
   out = tmp_path / "cli.gif"
   res = subprocess.run(
       [sys.executable, "-m", "swil_jax.render", str(run_dir), "--seed-index", "1", "--steps",
@@ -121,11 +121,16 @@ def test_cli_on_trained_run(tmp_path, tmp_path_factory, gl):
   assert res.stdout.strip().splitlines()[-1] == f"{out}: 6 states, 5 steps, return 5.00"
   frames, im = _frames(out)
   assert len(frames) == 6 and im.size == (64, 48)
-  bad = subprocess.run(
-      [sys.executable, "-m", "swil_jax.render", str(run_dir), "--seed-index", "7",
-       "--out", str(tmp_path / "no.gif")],
-      capture_output=True, text=True, env=_env_for_subprocess(gl), timeout=600)
-  assert bad.returncode == 2 and "seed_index must be an int in [0, 2)" in bad.stderr
+
+
+def test_cli_bad_seed_index_exits_2(tmp_path, tmp_path_factory, capsys):
+  # In this process: the seed index is checked before anything is rendered (no GL).
+  from test_policy import tiny_run_dir
+  run_dir = tiny_run_dir(tmp_path_factory)
+  with pytest.raises(SystemExit) as e:
+    render.main([str(run_dir), "--seed-index", "7", "--out", str(tmp_path / "no.gif")])
+  assert e.value.code == 2 and "seed_index must be an int in [0, 2)" in capsys.readouterr().err
+  assert not (tmp_path / "no.gif").exists()
 
 
 @pytest.fixture(scope="module")
@@ -134,12 +139,25 @@ def pendulum():
   return rollout.make_env(config.EnvConfig(name="inverted_pendulum", backend="positional"))
 
 
+def _push(obs):
+  """A constant force: the pole falls (|angle| > 0.2)."""
+  import jax.numpy as jnp
+  return jnp.ones((1,))
+
+
+def _full_push_rollout(pendulum):
+  """100 steps of `_push` from the reset state of key(0), past the fall: one compiled
+  rollout (render's rollout cache holds it per env, policy function and length) for the
+  two tests below."""
+  import jax
+  return render.rollout_trajectory(pendulum, _push, jax.random.key(0), steps=100,
+                                   stop_at_done=False)
+
+
 def test_rollout_stops_at_done(pendulum):
   import jax
-  import jax.numpy as jnp
-  push = lambda obs: jnp.ones((1,))   # constant force: the pole falls (|angle| > 0.2)
-  full = render.rollout_trajectory(pendulum, push, jax.random.key(0), steps=100,
-                                   stop_at_done=False)
+  push = _push
+  full = _full_push_rollout(pendulum)
   assert full.q.shape == (101, 2) and full.qd.shape == (101, 2) and full.done.shape == (100,)
   assert full.done.any()
   k = int(np.argmax(full.done > 0))          # the step on which the pole fell
@@ -154,14 +172,15 @@ def test_rollout_stops_at_done(pendulum):
 
 def test_action_repeat_applies_each_action_repeatedly(pendulum):
   import jax
-  import jax.numpy as jnp
-  push = lambda obs: jnp.ones((1,))
-  one = render.rollout_trajectory(pendulum, push, jax.random.key(0), steps=4, stop_at_done=False)
-  two = render.rollout_trajectory(pendulum, push, jax.random.key(0), steps=2, action_repeat=2,
+  one = _full_push_rollout(pendulum)   # action repeat 1
+  two = render.rollout_trajectory(pendulum, _push, jax.random.key(0), steps=2, action_repeat=2,
                                   stop_at_done=False)
   # A constant action: 2 policy steps of repeat 2 == 4 base steps, every 2nd state.
-  np.testing.assert_allclose(two.q, one.q[::2], rtol=1e-6, atol=1e-7)
+  assert two.q.shape == (3, 2)
+  np.testing.assert_allclose(two.q, one.q[:5:2], rtol=1e-6, atol=1e-7)
+  np.testing.assert_allclose(two.qd, one.qd[:5:2], rtol=1e-6, atol=1e-7)
   np.testing.assert_allclose(two.reward, [2.0, 2.0])
+  np.testing.assert_allclose(two.reward, one.reward[:4].reshape(2, 2).sum(1))
 
 
 def test_render_frames_bad_input(pendulum):
