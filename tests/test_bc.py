@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import PENDULUM_EPISODE, rollout_scripted
+from conftest import GOAL_ENV
 from swil_jax import rollout
 from swil_jax import sharding
 from swil_jax.learners import bc
@@ -24,7 +24,8 @@ def scripted_pendulum_action(obs):
 def _nets_state(normalize=False, hidden=(32, 32)):
   cfg = SACConfig(policy_hidden=hidden, q_hidden=(8,), normalize_observations=normalize)
   nets = sac_lib.make_networks(4, 1, cfg)
-  return nets, sac_lib.init(nets, jax.random.key(0), cfg)
+  # jitted: one small program instead of one per op of the initialisers
+  return nets, jax.jit(lambda key: sac_lib.init(nets, key, cfg))(jax.random.key(0))
 
 
 def _pendulum_like(n, seed=0):
@@ -43,16 +44,21 @@ def test_losses_vs_numpy_tanh_gaussian():
                      action=jnp.asarray([[0.3], [-0.9], [0.0], [0.99], [-0.2]], jnp.float32),
                      reward=jnp.zeros(5), next_observation=jnp.zeros((5, 4)),
                      termination=jnp.zeros(5), truncation=jnp.zeros(5))
-  mean, log_std = (np.asarray(x, np.float64)[:, 0]
-                   for x in nets.policy.apply(state.policy_params, batch.observation))
+
+  @jax.jit   # one program instead of one per op
+  def losses(state, batch):
+    mse, _ = bc.bc_loss(nets, state, state.policy_params, batch, loss="mse")
+    nll, m = bc.bc_loss(nets, state, state.policy_params, batch, loss="nll")
+    return nets.policy.apply(state.policy_params, batch.observation), mse, nll, m
+
+  (mean, log_std), mse, nll, m = losses(state, batch)
+  mean, log_std = (np.asarray(x, np.float64)[:, 0] for x in (mean, log_std))
   a = np.asarray(batch.action, np.float64)[:, 0]
-  mse, _ = bc.bc_loss(nets, state, state.policy_params, batch, loss="mse")
   np.testing.assert_allclose(mse, np.mean((np.tanh(mean) - a) ** 2), rtol=1e-5)
   # log pi(a|s) = log N(atanh a; mean, std^2) - log(1 - a^2).
   u, std = np.arctanh(a), np.exp(log_std)
   log_pi = (-0.5 * ((u - mean) / std) ** 2 - log_std - 0.5 * np.log(2 * np.pi)
             - np.log(1 - a ** 2))
-  nll, m = bc.bc_loss(nets, state, state.policy_params, batch, loss="nll")
   np.testing.assert_allclose(nll, -np.mean(log_pi), rtol=1e-4)
   np.testing.assert_allclose(m["bc_action_mse"], mse, rtol=1e-6)
   with pytest.raises(ValueError, match="loss must be one of"):
@@ -88,39 +94,29 @@ def test_make_pipeline_rejects_bad_settings():
     bc.make_pipeline(cfg, env, env, None, bc_cfg=bc.BCConfig(steps_per_chunk=0))
 
 
-@pytest.fixture(scope="module")
-def pendulum_demos_16(tmp_path_factory) -> str:
-  """16 scripted episodes: 4 cover too little of the cart's drift for BC (measured:
-  195-198 of 200 with 4 demos, 200 with 16)."""
-  traj = rollout_scripted(16, PENDULUM_EPISODE, seed=3)
-  flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), traj)
-  ids = np.repeat(np.arange(16, dtype=np.int32), PENDULUM_EPISODE)
-  path = tmp_path_factory.mktemp("demos16") / "inverted_pendulum"
-  demos_lib.save_demos(path, flat, ids, {"env": "inverted_pendulum", "backend": "positional",
-                                         "produced_by": "tests/test_bc.py scripted PD"})
-  return str(path)
-
-
-def test_bc_pipeline_reaches_the_demo_return(pendulum_demos_16):
-  cfg = TrainConfig(env=EnvConfig(name="inverted_pendulum", backend="positional",
-                                  episode_length=PENDULUM_EPISODE),
-                    algo="bc", demos=pendulum_demos_16, num_demos=16, eval_episodes=8,
-                    eval_every=10_000)
+def test_bc_pipeline_reaches_the_demo_return(goal_demos):
+  # point_goal (conftest.GOAL_ENV): its programs compile in a fraction of
+  # inverted_pendulum's; the 4 scripted demos are the only way to its reward.
+  cfg = TrainConfig(env=GOAL_ENV, algo="bc", demos=goal_demos, num_demos=4, eval_episodes=8,
+                    eval_every=10_000, sac=SACConfig(policy_hidden=(32, 32), q_hidden=(8,)))
   env = rollout.make_env(cfg.env)
   expert = demos_lib.load_expert(cfg, rollout.obs_size(env), rollout.action_size(env))
-  assert expert.return_mean == PENDULUM_EPISODE
+  assert 40 < expert.return_mean < GOAL_ENV.episode_length   # measured: 44.4 of at most 50
   imit = algorithms.make_reward("bc", cfg, rollout.obs_size(env), rollout.action_size(env))
   pipe = sharding.compile_pipeline(bc.make_pipeline(
       cfg, env, env, imit, bc_cfg=bc.BCConfig(num_steps=1500, steps_per_chunk=500)))
   assert pipe.schedule.num_chunks == 3 and pipe.schedule.chunk_env_steps == 0
   keys = jax.random.split(jax.random.key(0), 1)
   state = pipe.init(keys, expert.transitions)
+  untrained = np.asarray(pipe.evaluate(state, keys))
   for _ in range(pipe.schedule.num_chunks):
     state, m = pipe.chunk(state, expert.transitions)
   assert float(m["bc_loss"][0]) < 1e-3 and int(m["nonfinite_params"][0]) == 0
   assert int(state.env_steps[0]) == 0 and int(state.bc_steps[0]) == 1500
   returns = np.asarray(pipe.evaluate(state, keys))
-  # Measured: 200 of 200 on every episode.
+  # Measured: 0.99 of the demos' mean return (the evaluation's starts are other draws
+  # than the demos'); the untrained policy's 0.03.
   assert returns.shape == (1, 8) and returns.mean() >= 0.98 * expert.return_mean, returns
+  assert untrained.mean() < 0.2 * expert.return_mean, untrained
   # The trainer's policy saving reads state.sac.
   assert isinstance(state.sac, sac_lib.SACState)
