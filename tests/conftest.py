@@ -70,10 +70,11 @@ XDIST_GROUPS = {"test_policy": "tiny_sac", "test_render": "tiny_sac",
 # The groups in order of their measured time (experiments/results/suite_durations_cpu.txt,
 # summed per group), longest first: each idle worker takes the longest group left, so the
 # two finish within about one short group of each other; the rest follow in file order.
-HEAVY_FIRST = ("test_reliability", "test_arms", "test_mjx_checkpoint", "tiny_sac",
-               "test_sharding", "test_rollout", "test_learning_check", "test_swil_options",
-               "test_behaviour", "test_sac", "test_bc", "test_reward", "test_baselines",
-               "test_data", "test_train", "test_lock", "test_ppo", "test_noise")
+HEAVY_FIRST = ("test_mjx_checkpoint", "test_reliability", "test_arms", "tiny_sac",
+               "test_learning_check", "test_sharding", "test_baselines_train", "test_rollout",
+               "test_done_flag", "test_swil_options", "test_cpu_devices", "test_behaviour",
+               "test_bitwise_default_xla", "test_reward", "test_data", "test_lock", "test_sac",
+               "test_train", "test_baselines", "test_bc", "test_ppo", "test_noise")
 
 
 def pytest_collection_modifyitems(config, items):

@@ -147,7 +147,6 @@ def test_transitions_match_base_env_stepped_by_hand(env, base_step, base_reset,
                                                     trajectory):
   """Episode 1 from the reset state, episode 2 from the post-fall reset."""
   state0, actions, tr, states, _, _ = trajectory
-  base = env.unwrapped
   keys = jax.random.key_data(jax.random.split(jax.random.key(3), NUM_ENVS))
   for e in range(NUM_ENVS):
     episodes = [(base_reset(keys[e]), 0, FALL_STEP),
