@@ -442,8 +442,10 @@ def test_sigkill_then_resume_reproduces_the_uninterrupted_run_bitwise(cli, full_
   assert len(resumed) == 1 and resumed[0]["resumed_from_chunk"] == max(at_kill[0]), at_kill
 
 
-def test_resume_falls_back_past_corrupt_checkpoints_and_still_matches(capsys, full_run,
-                                                                       tmp_path):
+def test_resume_falls_back_past_corrupt_checkpoints_and_still_matches(cli, full_run, tmp_path):
+  # A subprocess, not cli.main: its stderr holds every message of the fallback. In a suite
+  # worker, after other tests, the warnings recorded in process lacked checkpoint 11's
+  # (seen in a fresh-clone run of the suite).
   full, _ = full_run
   run = tmp_path / "run"
   shutil.copytree(full, run)
@@ -451,10 +453,8 @@ def test_resume_falls_back_past_corrupt_checkpoints_and_still_matches(capsys, fu
   # chunk, which orbax alone reads back silently wrong (the CRC catches it).
   _corrupt(run / "checkpoints" / "12", "truncate_all")
   _corrupt(run / "checkpoints" / "11", "flip_array_bytes")
-  with pytest.warns(UserWarning) as rec:
-    rc, _, err = _main_out(capsys, "--no-progress", "--resume", "--out", run)
+  rc, _, err = cli.run("--resume", "--out", run)
   assert rc == 0, err[-3000:]
-  err = "\n".join(str(w.message) for w in rec)
   ck = run / "checkpoints"
   assert f"checkpoint {ck / '12'} could not be restored" in err
   assert f"checkpoint {ck / '11'} could not be restored" in err and "CRC-32" in err
