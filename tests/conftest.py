@@ -77,6 +77,19 @@ HEAVY_FIRST = ("test_mjx_checkpoint", "test_reliability", "test_arms", "tiny_sac
                "test_train", "test_baselines", "test_bc", "test_ppo", "test_noise")
 
 
+def run_cli(capsys, *argv) -> tuple[int, str, str]:
+  """`python -m swil_jax.train ARGV` in this process: (exit code, its stdout, its stderr),
+  read through pytest's `capsys` (what was captured before the call is dropped)."""
+  from swil_jax import cli
+  capsys.readouterr()
+  try:
+    code = cli.main([str(a) for a in argv])
+  except SystemExit as e:   # parser.exit on a refused command
+    code = e.code
+  out, err = capsys.readouterr()
+  return code, out, err
+
+
 def pytest_collection_modifyitems(config, items):
   """Marks each test with its xdist group and puts the HEAVY_FIRST groups first."""
   def group(item):

@@ -23,7 +23,7 @@ from swil_jax.config import ConfigError, DiscConfig, RewardConfig, TrainConfig
 from swil_jax import algorithms
 from swil_jax.rewards.interface import PolicyContext
 from tests.test_swil_options import make_transitions
-from conftest import GOAL_ENV
+from conftest import GOAL_ENV, run_cli
 from tests.test_train import strip_time, tiny
 
 O, A = 3, 2
@@ -317,17 +317,6 @@ def test_env_reward_arm_stores_the_env_reward_and_is_recorded(arms_run):
   assert summary["env_reward_factors"] == [0.0, 0.0, 0.0, 1.0]
 
 
-def _cli(capsys, *argv) -> tuple[int, str, str]:
-  """The in-process CLI: (exit code, stdout, stderr)."""
-  from swil_jax import cli
-  try:
-    code = cli.main([str(a) for a in argv])
-  except SystemExit as e:
-    code = e.code
-  out, err = capsys.readouterr()
-  return code, out, err
-
-
 def test_controls_flag_runs_the_arms_and_resume_keeps_them(arms_run, tmp_path, capsys):
   """`--controls zero,flipped,sac` on the probe env: one program of 4 arms (swil, reward
   zeroed, sign-flipped, SAC on the env reward), the run of train(reward_factors=...,
@@ -339,7 +328,7 @@ def test_controls_flag_runs_the_arms_and_resume_keeps_them(arms_run, tmp_path, c
   cfg_file = tmp_path / "probe.json"
   cfg_file.write_text(json.dumps(dataclasses.asdict(cfg)))
   full = tmp_path / "full"
-  code, out, err = _cli(capsys, "--config", cfg_file, "--controls", CONTROLS,
+  code, out, err = run_cli(capsys, "--config", cfg_file, "--controls", CONTROLS,
                         "--seeds", 2, "--out", full, "--no-progress")
   assert code == 0, err[-2000:]
   lines = lambda d: [json.loads(x) for x in (d / "metrics.jsonl").read_text().splitlines()]
@@ -366,12 +355,12 @@ def test_controls_flag_runs_the_arms_and_resume_keeps_them(arms_run, tmp_path, c
   # a cut run resumes with its arms; --controls with --resume is refused (stored ones rule)
   part = tmp_path / "part"
   shutil.copytree(part_dir, part)
-  code, _, err = _cli(capsys, "--resume", "--out", part, "--controls")
+  code, _, err = run_cli(capsys, "--resume", "--out", part, "--controls")
   assert code == 2 and "drop --controls" in err
   with pytest.raises(ConfigError, match="env_reward_factors: stored"):
     train.train(cfg, out_dir=str(part), resume=True, seeds=2,
                 reward_factors=kw["reward_factors"])
-  code, _, err = _cli(capsys, "--resume", "--out", part, "--no-progress")
+  code, _, err = run_cli(capsys, "--resume", "--out", part, "--no-progress")
   assert code == 0, err[-2000:]
   assert _resumed_from(part) == [1]
   assert strip_time(lines(part)) == strip_time(lines(full))
@@ -382,7 +371,7 @@ def test_controls_flag_runs_the_arms_and_resume_keeps_them(arms_run, tmp_path, c
     ("swil", "unknown arm 'swil'"), ("zero,zeros", "unknown arm 'zeros'"),
     ("zero,zero", "an arm is named twice"), (",", "unknown arm ','")])
 def test_bad_controls_are_refused_before_anything_runs(spec, message, capsys, tmp_path):
-  code, _, err = _cli(capsys, "--env", "inverted_pendulum", "--controls", spec,
+  code, _, err = run_cli(capsys, "--env", "inverted_pendulum", "--controls", spec,
                       "--out", tmp_path / "never")
   assert code == 2 and message in err
   assert not (tmp_path / "never").exists()

@@ -10,7 +10,7 @@ compilation cache (tests/conftest.py). In one process they would not: tracing MJ
 hopper's programs a second time in a process lowers one jnp helper (`_where`) into one more
 private function, so the module's hash, the cache key, differs (measured: init, chunk and
 evaluate all missed, about 60 s of compiling per run). A resume to a larger --total_steps
-is tested on point_goal (tests/test_reliability.py).
+is tested on point_goal (test_reliability.py::test_resume_with_a_larger_total_steps_...).
 """
 import json
 import shutil

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import run_cli
 from swil_jax import checkpoint as ckpt_lib
 from swil_jax import runlog
 
@@ -358,19 +359,10 @@ def _untimed(lines: list[dict]) -> list[dict]:
   return [{k: v for k, v in m.items() if k not in TIMING} for m in lines]
 
 
-def _main_out(capsys, *argv) -> tuple[int, str, str]:
-  """The CLI in this process: (exit code, stdout, stderr). The resume tests that send no
-  signal run here, so they reuse this process's imports; their programs are those of the
-  subprocess runs (the same flags, x64 off), so they load from the persistent cache and
-  compute what the subprocesses compute, bitwise."""
-  from swil_jax import cli as cli_mod
-  capsys.readouterr()
-  try:
-    code = cli_mod.main([str(a) for a in argv])
-  except SystemExit as e:
-    code = e.code
-  out, err = capsys.readouterr()
-  return code, out, err
+# The resume tests that send no signal run the CLI in this process (conftest.run_cli), so
+# they reuse this process's imports; their programs are those of the subprocess runs (the
+# same flags, x64 off), so they load from the persistent cache and compute what the
+# subprocesses compute, bitwise.
 
 
 def _restore_raw(path: Path) -> dict:
@@ -479,7 +471,7 @@ def test_resume_without_any_checkpoint_starts_over_without_duplicate_lines(capsy
                                      + '{"chunk": 2, "env_st')   # and a line cut mid-write
   (run / "checkpoints").mkdir()
   (run / "checkpoints" / ("1" + ckpt_lib.TMP_SUFFIX)).mkdir()   # an unfinished save
-  rc, _, err = _main_out(capsys, "--no-progress", "--resume", "--out", run)
+  rc, _, err = run_cli(capsys, "--no-progress", "--resume", "--out", run)
   assert rc == 0, err[-3000:]
   _assert_same_as_full(run, full)
 
@@ -496,12 +488,36 @@ def test_resume_of_a_run_killed_while_saving_its_policy(capsys, full_run, tmp_pa
   stored = json.loads((run / "config.json").read_text())
   del stored["config"]["bc"]
   (run / "config.json").write_text(json.dumps(stored))
-  rc, out, err = _main_out(capsys, "--no-progress", "--resume", "--out", run)
+  rc, out, err = run_cli(capsys, "--no-progress", "--resume", "--out", run)
   assert rc == 0, err[-3000:]
   assert json.loads(out.splitlines()[-1])["eval_return_mean_per_seed"] == json.loads(
       (full / "summary.json").read_text())["eval_return_mean_per_seed"]
   _assert_same_as_full(run, full)
   assert (run / "metrics.jsonl").read_text() == (full / "metrics.jsonl").read_text()
+
+
+def test_resume_with_a_larger_total_steps_continues_to_the_run_that_had_it(capsys, full_run,
+                                                                           tmp_path):
+  """A finished run with a budget of 10 chunks, continued by `--resume --total_steps` to
+  full_run's 12: the run that had the 12 from the start, bitwise (the train state does not
+  depend on total_steps; only the number of chunks does)."""
+  full, cfg_file = full_run
+  run = tmp_path / "run"
+  short, total = PREFILL + 10 * CHUNK_STEPS, PREFILL + NUM_CHUNKS * CHUNK_STEPS
+  rc, _, err = run_cli(capsys, "--no-progress", "--config", cfg_file, "--total_steps", short,
+                       "--out", run)
+  assert rc == 0, err[-3000:]
+  assert [m["chunk"] for m in _metrics(run)] == list(range(1, 11))
+  assert json.loads((run / "summary.json").read_text())["env_steps"] == short
+  rc, _, err = run_cli(capsys, "--no-progress", "--resume", "--out", run, "--total_steps", total)
+  assert rc == 0, err[-3000:]
+  _assert_same_as_full(run, full)
+  stored = json.loads((run / "config.json").read_text())["config"]
+  assert stored == json.loads((full / "config.json").read_text())["config"]
+  events = [json.loads(x) for x in (run / "events.jsonl").read_text().splitlines()]
+  assert {"total_steps": total, "stored_total_steps": short} in [
+      {k: e[k] for k in ("total_steps", "stored_total_steps") if k in e} for e in events]
+  assert [e["resumed_from_chunk"] for e in events if "resumed_from_chunk" in e] == [10]
 
 
 def test_divergence_stops_at_the_first_bad_chunk_and_keeps_good_checkpoints(capsys, full_run,
@@ -517,7 +533,7 @@ def test_divergence_stops_at_the_first_bad_chunk_and_keeps_good_checkpoints(caps
   stored["config"]["total_steps"] += 2 * CHUNK_STEPS
   (run / "config.json").write_text(json.dumps(stored))
   before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file() and "events" not in p.name}
-  rc, _, err = _main_out(capsys, "--no-progress", "--resume", "--out", run)
+  rc, _, err = run_cli(capsys, "--no-progress", "--resume", "--out", run)
   assert rc == 3, err[-3000:]
   step = PREFILL + 13 * CHUNK_STEPS
   msg = next(x for x in err.splitlines() if x.startswith("error: "))
