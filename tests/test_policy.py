@@ -1,10 +1,10 @@
 """Tests for swil_jax.policy on a real (tiny) run directory made by the trainer.
 
-The session's tiny run (`tiny_run`) trains 2 seeds of plain SAC on positional
+This process's tiny run (`tiny_run`) trains 2 seeds of plain SAC on positional
 inverted_pendulum with tiny networks (conftest.TINY_SAC; compile dominates: about a minute
 of CPU) once per process: test_render renders its run directory and test_trace_count
 checks the trace counts and the compiled pipeline of the same run, when they run in the
-same session (conftest.XDIST_GROUPS puts the three files on one xdist worker).
+same pytest process (conftest.XDIST_GROUPS puts the three files on one xdist worker).
 """
 import collections
 import dataclasses
@@ -46,7 +46,7 @@ def counting(p: pipeline.Pipeline, counts: collections.Counter) -> pipeline.Pipe
 
 
 class TinyRun(NamedTuple):
-  """The session's tiny run: its directory, what train() returned, the traces of the
+  """This process's tiny run: its directory, what train() returned, the traces of the
   pipeline's functions during train() (test_trace_count.py) and the compiled pipeline
   train() ran (jit(vmap(.)) of the counting functions: later traces count on)."""
   path: Any
@@ -79,7 +79,7 @@ def counting_train(cfg, monkeypatch, **kw):
 
 
 def tiny_run(tmp_path_factory) -> TinyRun:
-  """The session's tiny run (TINY, SEEDS seeds, a run directory), trained on first use."""
+  """This process's tiny run (TINY, SEEDS seeds, a run directory), trained on first use."""
   if not _TINY_RUN:
     path = tmp_path_factory.getbasetemp() / RUN_NAME
     with pytest.MonkeyPatch.context() as mp:
@@ -89,7 +89,7 @@ def tiny_run(tmp_path_factory) -> TinyRun:
 
 
 def tiny_run_dir(tmp_path_factory):
-  """The session's tiny run directory."""
+  """This process's tiny run directory."""
   return tiny_run(tmp_path_factory).path
 
 
