@@ -10,7 +10,8 @@ x 0) and "flipped" (x -1); and SWIL's own check, `probe.swil_check_config` (9000
 potential reward on X = S): "potential", "potential-zero", "potential-flipped". Writes experiments/results/probe_check_point_goal_<platform>.json with
 the final normalized return per seed (eval / demo return) and whether each arm reaches
 the check's 0.45. `--one-program`: only SWIL's own check and its two controls, as ONE
-vmapped program (`train(reward_factors=(1, 0, -1))`, what tests/test_learning_check.py runs),
+vmapped program (`train(reward_factors=(1, 0, -1))`; tests/test_learning_check.py runs it with
+SAC on the env reward as a fourth arm),
 into probe_check_point_goal_<platform>_one_program.json.
 """
 import argparse

@@ -219,7 +219,8 @@ ROWS: list[Callable[[], list]] = [
     main_job("main_job_probe_controls", "the main job with `--controls`, one program"),
     probe_check("probe_check_point_goal_cpu_one_program.json",
                 "SWIL's learning check (`probe.swil_check_config`), 3 arms in one program, "
-                "2 seeds (what tests/test_learning_check.py runs)"),
+                "2 seeds (tests/test_learning_check.py adds SAC on the env reward as a "
+                "fourth arm)"),
     *[imitation_check(f"imitation_check_{env}_cpu.json") for env in ("hopper", "walker2d", "ant")],
     not_measured("halfcheetah", "the imitation check"),
     cells([f"imitation/humanoid_authors-unit-weight_{a}_utd1-60k-h64.json"
