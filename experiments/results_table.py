@@ -207,12 +207,6 @@ def sac_vs_brax(rel: str, env: str) -> Callable[[], list]:
   return render
 
 
-def not_measured(env: str, run: str) -> Callable[[], list]:
-  def render() -> list:
-    return [env, run, "not measured at the current code", "-", "-", "-", "-", "-"]
-  return render
-
-
 # The rows of README's table, in order.
 ROWS: list[Callable[[], list]] = [
     main_job("main_job_probe/probe", "the main job: SWIL, `--preset probe`, 1 seed"),
@@ -221,8 +215,8 @@ ROWS: list[Callable[[], list]] = [
                 "SWIL's learning check (`probe.swil_check_config`), 3 arms in one program, "
                 "2 seeds (tests/test_learning_check.py adds SAC on the env reward as a "
                 "fourth arm)"),
-    *[imitation_check(f"imitation_check_{env}_cpu.json") for env in ("hopper", "walker2d", "ant")],
-    not_measured("halfcheetah", "the imitation check"),
+    *[imitation_check(f"imitation_check_{env}_cpu.json")
+      for env in ("hopper", "walker2d", "ant", "halfcheetah")],
     cells([f"imitation/humanoid_authors-unit-weight_{a}_utd1-60k-h64.json"
            for a in ("swil", "zero", "sac")],
           "imitation/humanoid_authors-unit-weight_{swil,zero,sac}_utd1-60k-h64.json",
