@@ -25,7 +25,6 @@ from swil_jax import algorithms
 from swil_jax import pipeline
 from swil_jax import sharding
 from swil_jax import train
-from swil_jax.learners import offpolicy
 from conftest import TINY_SAC
 
 TINY = TINY_SAC   # 3 chunks of 32 env steps; the programs of test_trace_count.py
@@ -63,11 +62,9 @@ def counting_train(cfg, monkeypatch, **kw):
   """train.train(cfg, **kw) with its pipeline's functions counting their traces:
   (TrainResult, the Counter, the compiled pipeline)."""
   counts, compiled = collections.Counter(), []
-  make = offpolicy.make_train
-  counted = lambda *a, **k: counting(make(*a, **k), counts)
-  monkeypatch.setattr(offpolicy, "make_train", counted)
   # What train() builds with: the learner of cfg's row of the algorithm table.
   row = algorithms.TABLE[cfg.algo]
+  counted = lambda *a, **k: counting(row.learner.build(*a, **k), counts)
   monkeypatch.setitem(algorithms.TABLE, cfg.algo, dataclasses.replace(
       row, learner=dataclasses.replace(row.learner, build=counted)))
   compile_pipeline = sharding.compile_pipeline
