@@ -35,7 +35,7 @@ def _goal(demos: str, **reward_kw) -> TrainConfig:
   jax.numpy: its programs compile in a fifth of inverted_pendulum's time) for 456 env steps,
   2 chunks of 100 after a 256-step prefill, with 16x16 actor, critics and projection net
   (the arms plumbing checked here does not depend on the widths: at 256x256 running the
-  updates was most of a warm run's time); `reward_kw` replaces reward fields."""
+  updates takes most of a warm run's time); `reward_kw` replaces reward fields."""
   cfg = tiny(demos, env=GOAL_ENV, total_steps=456, log_every=100, eval_every=100,
              checkpoint_every=100)
   return dataclasses.replace(
@@ -73,7 +73,7 @@ def test_arm_factor_is_with_reward_factor(form, absorbing, relabel, replace):
   configured = [algorithms.make_reward("swil", config.with_reward_factor(cfg, f), O, A)
                 for f in factors]
 
-  @jax.jit   # one program for every factor (a compile each was most of this test's time)
+  @jax.jit   # one program for every factor (a compile per factor would be most of this test's time)
   def rewards(state, factored):
     """(reward, observe) of the traced factors' states and of each factor's config."""
     got = [(imit.reward(s, batch, CTX), imit.observe(s, fresh, CTX)) for s in factored]

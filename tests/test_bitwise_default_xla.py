@@ -28,7 +28,7 @@ out = sys.argv[1]
 cfg = tiny(sys.argv[3], env=GOAL_ENV, total_steps=456, log_every=100, eval_every=100,
            checkpoint_every=100)
 # 16x16 actor, critics and projection net: the bitwise resume does not depend on the widths,
-# and at 256x256 running the updates was a large part of a tiny run's time.
+# and at 256x256 running the updates takes a large part of a tiny run's time.
 cfg = dataclasses.replace(
     cfg, sac=dataclasses.replace(cfg.sac, policy_hidden=(16, 16), q_hidden=(16, 16)),
     disc=dataclasses.replace(cfg.disc, hidden=(16, 16)))

@@ -59,7 +59,7 @@ def test_split_cores_after_the_backend_started_changes_nothing():
 
 # A tiny `--preset probe` CLI run (2 seeds, 300 env steps) with 16x16 actor, critics and
 # projection net: what is checked here does not depend on the widths, and at the preset's
-# 256x256 running the updates was much of a run's time.
+# 256x256 running the updates takes much of a run's time.
 PROBE_RUN = ("--preset", "probe", "--seeds", "2", "--total_steps", "300", "--eval_every", "300",
              "--log_every", "300", "--checkpoint_every", "0", "--no-progress",
              "--sac.policy_hidden", "16,16", "--sac.q_hidden", "16,16", "--disc.hidden", "16,16")
