@@ -16,7 +16,9 @@
 #        policy-delay-1; 2 seeds in one program) and Brax's SAC (seeds 0 and 1), one process
 #        each, all at once on the one GPU, STEPS (default 100000) env steps; each writes its
 #        own JSON under sac/<env>-<impl>-<variant or seed>/, all packed into $OUT/sac.tgz
-#        with the logs (merge the JSONs with --merge).
+#        with the logs (merge the JSONs with --merge). OURS replaces the list of our variants
+#        (e.g. OURS="policy-delay-1" runs no defaults), BRAX_SEEDS that of Brax's seeds
+#        (BRAX_SEEDS= runs none).
 #
 # A GPU machine with network: `pip install -e ".[test]" "jax[cuda12]==0.10.2"` (README) and run
 # this script. A GPU machine without network, with Python 3.12 and a CUDA jax preinstalled
@@ -80,11 +82,11 @@ case "$what" in
     R=/tmp/res/sac; mkdir -p "$R"
     B="timeout -k 10 ${CELL_S:-540} python3 experiments/bench_sac_vs_brax.py --steps ${STEPS:-100000}"
     for env in ${1//,/ }; do
-      for v in defaults ${VARIANTS:-policy-delay-1}; do
+      for v in ${OURS-defaults ${VARIANTS:-policy-delay-1}}; do
         $B --env "$env" --impl ours --variant "$v" --results "$R/$env-ours-$v" \
           > "$R/$env-ours-$v.log" 2>&1 &
       done
-      for s in 0 1; do
+      for s in ${BRAX_SEEDS-0 1}; do
         $B --env "$env" --impl brax --seed "$s" --results "$R/$env-brax-$s" \
           > "$R/$env-brax-$s.log" 2>&1 &
       done
