@@ -220,6 +220,9 @@ FACTORS = {
     # g puts every policy sample at one end and the reward stops varying with x).
     "spectral-norm": {"disc": {"spectral_norm": True}},
     "gp-10": {"disc": {"gradient_penalty": 10.0}},
+    # BCE targets smoothed so that its minimum lies inside the tanh's range (logit 0.85):
+    # the bounded projection is not pushed into the tanh's flat ends.
+    "label-smoothing-0.6": {"disc": {"label_smoothing": 0.6}},
     # g's inputs standardized by the demos' feature mean and std (halfcheetah's demo
     # velocities reach 27, humanoid's features 118: a tanh first layer saturates on them).
     "normalize-features": {"reward": {"normalize_features": True}},

@@ -234,6 +234,14 @@ class DiscConfig:
   spectral_norm: bool = _opt(False, "spectral normalisation of every layer")
   gradient_penalty: float = _opt(0.0, "coefficient of (|grad g| - 1)^2 at interpolates "
                                  "(0: none)", minimum=0.0)
+  # With `bounded` the BCE logits lie in [-1, 1], where the loss still has slope
+  # sigmoid(1) - 1 = -0.27 at the bound: every update pushes psi's pre-tanh output further
+  # out, until g puts (nearly) every replay sample at one end and the reward stops varying
+  # with x. Targets smoothed to 1 - eps/2 and eps/2 put the loss's minimum at the logit
+  # log((2 - eps) / eps), inside (-1, 1) for eps > 0.54 (docs/imitation_check.md).
+  label_smoothing: float = _opt(0.0, "bce: the classifier's targets are 1 - eps/2 and eps/2 "
+                                "instead of 1 and 0 (0: none, the authors'); SWIL's projection "
+                                "net only", minimum=0.0, maximum=0.9)
 
 
 @dataclasses.dataclass(frozen=True)

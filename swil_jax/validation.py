@@ -131,6 +131,9 @@ def validate(cfg: TrainConfig, *, seeds: int = 1) -> None:
   need = _need
   check_fields(cfg)
   need(isinstance(seeds, int) and seeds >= 1, f"seeds must be a positive integer, got {seeds!r}")
+  need(cfg.disc.label_smoothing == 0.0 or cfg.disc.loss == "bce",
+       f"disc.label_smoothing ({cfg.disc.label_smoothing}) smooths the bce loss's targets; "
+       f"disc.loss {cfg.disc.loss!r} has none")
   need(not cfg.reward.absorbing or cfg.sac.discount < 1.0,
        f"reward.absorbing needs sac.discount < 1 (the absorbing tail is r_abs / (1 - gamma)), "
        f"got {cfg.sac.discount}")

@@ -139,6 +139,42 @@ def test_bce_orientation_hand_computed():
                              rtol=1e-6)
 
 
+def test_label_smoothing_hand_computed():
+  # Targets y (1 - eps) + eps/2; sigmoid BCE(l, t) = softplus(l) - t l.
+  sp = lambda v: np.log1p(np.exp(v))
+  lp, le, eps = jnp.array([[2.0]]), jnp.array([[-1.0]]), 0.6
+  t_e, t_p = 0.3, 0.7                       # expert 0, policy 1: 0 + eps/2, 1 - eps/2
+  want = 0.5 * ((sp(-1.0) + t_e * 1.0) + (sp(2.0) - t_p * 2.0))
+  np.testing.assert_allclose(
+      projection.bce_loss(lp, le, expert_label=0.0, label_smoothing=eps), want, rtol=1e-6)
+  # A separated pair's loss is smallest at the logits -+log((2 - eps) / eps).
+  grid = jnp.linspace(-3.0, 3.0, 60001)
+  loss = jax.vmap(lambda l: projection.bce_loss(l[None, None], -l[None, None],
+                                                expert_label=0.0, label_smoothing=eps))(grid)
+  np.testing.assert_allclose(float(grid[jnp.argmin(loss)]), np.log((2 - eps) / eps),
+                             atol=1e-3)
+
+
+def test_label_smoothing_keeps_the_bounded_projection_off_its_bounds():
+  """Two overlapping clouds, bounded head, the default learning rate, 1000 updates: plain
+  BCE drives g into the tanh's flat ends (measured: 91% of policy samples above 0.99,
+  where the reward stops varying with x); with eps = 0.6 the loss's minimum is at logit
+  log(1.4 / 0.6) = 0.85 and no sample gets past 0.99 (measured: mean 0.81)."""
+  xp = jax.random.normal(jax.random.key(1), (256, 4)) + 1.0
+  xe = jax.random.normal(jax.random.key(2), (256, 4)) - 1.0
+  out = {}
+  for eps in (0.0, 0.6):
+    cfg = DiscConfig(num_slices=1, loss="bce", expert_label=0, bounded=True,
+                     label_smoothing=eps)
+    nets = projection.make_nets(cfg)
+    body = lambda s, k: (projection.update(nets, s, xp, xe, k, cfg)[0], None)
+    run = jax.jit(lambda s: jax.lax.scan(body, s, jax.random.split(jax.random.key(3), 1000))[0])
+    state = run(projection.init(nets, jax.random.key(0), 4))
+    out[eps] = np.asarray(projection.apply(nets, state.variables, xp))
+  assert np.mean(out[0.0] > 0.99) > 0.8
+  assert np.max(np.abs(out[0.6])) < 0.99 and 0.75 < np.mean(out[0.6]) < np.log(1.4 / 0.6)
+
+
 def test_authors_orientation_puts_policy_atoms_above_expert():
   """A few BCE steps with expert_label 0 and a bounded head separate the projections:
   policy near +1, expert near -1 (the configuration the right rule's bonus needs)."""
@@ -446,6 +482,9 @@ def test_potential_grows_toward_the_expert_where_transport_does_not(x64):
     ({"sac": {"policy_delay": 0}}, "sac.policy_delay must be a positive integer"),
     ({"sac": {"alpha_lr": -1.0}}, "sac.alpha_lr must be a positive number"),
     ({"reward": {"absorbing": True}, "sac": {"discount": 1.0}}, "reward.absorbing needs"),
+    ({"disc": {"label_smoothing": 0.95}}, "disc.label_smoothing must be in "),
+    ({"disc": {"label_smoothing": 0.5, "loss": "max_sw"}},
+     "smooths the bce loss's targets; disc.loss 'max_sw' has none"),
 ])
 def test_bad_option_values_are_refused_before_compiling(over, message):
   from swil_jax import train

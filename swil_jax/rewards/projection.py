@@ -121,7 +121,7 @@ def max_sw_loss(proj_policy: jax.Array, proj_expert: jax.Array) -> jax.Array:
 
 
 def bce_loss(logits_policy: jax.Array, logits_expert: jax.Array, *,
-             expert_label: float = 1.0) -> jax.Array:
+             expert_label: float = 1.0, label_smoothing: float = 0.0) -> jax.Array:
   """Binary cross-entropy, expert labelled `expert_label`, policy 1 - expert_label.
 
   Averaged over samples and slices (for equal batch sizes, the mean over the
@@ -130,10 +130,14 @@ def bce_loss(logits_policy: jax.Array, logits_expert: jax.Array, *,
   Args:
     logits_policy: [N, K]; logits_expert: [M, K].
     expert_label: 1.0 (default) or 0.0 (the authors' orientation).
+    label_smoothing: eps; the targets y become y (1 - eps) + eps / 2, so the loss of a
+      perfectly separated pair is smallest at the logits +-log((2 - eps) / eps).
   """
-  return 0.5 * (jnp.mean(optax.sigmoid_binary_cross_entropy(logits_expert, expert_label))
+  smooth = lambda y: y * (1.0 - label_smoothing) + 0.5 * label_smoothing
+  return 0.5 * (jnp.mean(optax.sigmoid_binary_cross_entropy(logits_expert,
+                                                            smooth(expert_label)))
                 + jnp.mean(optax.sigmoid_binary_cross_entropy(logits_policy,
-                                                              1.0 - expert_label)))
+                                                              smooth(1.0 - expert_label))))
 
 
 def gradient_penalty(g: Callable[[jax.Array], jax.Array], x_policy: jax.Array,
@@ -176,7 +180,8 @@ def update(nets: DiscNets, state: DiscState, x_policy: jax.Array, x_expert: jax.
     out, new_rest = _apply_train(nets, params, rest, both)
     p, e = out[: x_policy.shape[0]], out[x_policy.shape[0]:]
     base = (max_sw_loss(p, e) if cfg.loss == "max_sw"
-            else bce_loss(p, e, expert_label=float(cfg.expert_label)))
+            else bce_loss(p, e, expert_label=float(cfg.expert_label),
+                          label_smoothing=cfg.label_smoothing))
     gp = jnp.zeros(())
     if cfg.gradient_penalty > 0.0:
       single = lambda x: nets.module.apply({"params": params, **new_rest}, x[None])[0]
