@@ -72,8 +72,6 @@ PASS_REFERENCE = 0.8
 CPU_PRESET_UTD = presets.PRESETS["cpu"]["utd_ratio"]
 CPU_PRESET_HIDDEN = config.SACConfig().q_hidden[0]
 CPU_PRESET_STEPS = 150_000
-# The check's own budget tag (budget_tag of its defaults).
-CHECK_TAG = f"_utd{common.CHECK_UTD:g}-{common.DEFAULT_STEPS // 1000}k-h{common.CHECK_HIDDEN}"
 
 
 def _split_line(line: dict, lo: int, hi: int) -> dict:
@@ -149,7 +147,7 @@ def run_arms_program(env: str, variant: str, arms: list[str], a: argparse.Namesp
 def budget_tag(a: argparse.Namespace) -> str:
   """'' for the cpu preset's budget (UTD 0.25, 256 x 256 nets, 150k steps); else
   e.g. '_utd1-300k-h64' (UTD, thousands of steps, -e<envs> and -h<hidden> if not the
-  cpu preset's 16 envs and 256 x 256 nets). CHECK_TAG is the check's own budget."""
+  cpu preset's 16 envs and 256 x 256 nets). `check_tag` is an env's own check budget."""
   utd = a.utd if a.utd is not None else CPU_PRESET_UTD
   hidden = a.hidden if a.hidden is not None else CPU_PRESET_HIDDEN
   if (utd, a.num_envs, hidden, a.steps) == (CPU_PRESET_UTD, None, CPU_PRESET_HIDDEN,
@@ -170,9 +168,16 @@ def cell_name(env: str, variant: str, arm: str, tag: str = "") -> str:
   return f"{env}_{variant}_{arm_slug(arm)}{tag}"
 
 
+def check_tag(env: str) -> str:
+  """The budget tag of `env`'s own check (its ENV_STEPS budget at the check's UTD and nets):
+  that check's summary is the unsuffixed imitation_check_<env>_<platform>.json."""
+  steps = common.ENV_STEPS.get(env, common.DEFAULT_STEPS)
+  return f"_utd{common.CHECK_UTD:g}-{steps // 1000}k-h{common.CHECK_HIDDEN}"
+
+
 def summary_path(results_root: Path, env: str, platform: str, variant: str,
                  tag: str = "") -> Path:
-  suffix = "" if variant == common.CHECK_VARIANT and tag == CHECK_TAG else f"_{variant}{tag}"
+  suffix = "" if variant == common.CHECK_VARIANT and tag == check_tag(env) else f"_{variant}{tag}"
   return results_root / f"imitation_check_{env}_{platform}{suffix}.json"
 
 

@@ -224,6 +224,7 @@ ROWS: list[Callable[[], list]] = [
     *[baseline(f"imitation/hopper_baseline-{algo}_swil_utd1-300k-h64.json")
       for algo in ("dac", "gail-sn", "gail", "gail-ppo", "pwil", "bc", "airl")],
     baseline("imitation/ant_baseline-dac_swil_utd1-300k-h64.json"),
+    baseline("imitation/halfcheetah_baseline-dac_swil_utd1-80k-h64.json"),
     *[sac_vs_brax("bench_sac_vs_brax_cpu.json", env) for env in ("hopper", "halfcheetah")],
     *[sac_vs_brax("bench_sac_vs_brax_gpu.json", env) for env in ("walker2d", "ant")],
 ]
