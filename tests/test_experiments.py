@@ -86,3 +86,18 @@ def test_no_script_types_out_the_envs_or_the_algorithms():
       continue
     for line, values in _string_lists(ast.parse(path.read_text())):
       assert not (values <= envs or values <= algos), f"{path.name}:{line}: {sorted(values)}"
+
+
+def test_an_envs_own_budget_names_its_unsuffixed_check_summary():
+  """The check at an env's ENV_STEPS budget (halfcheetah's 80k, hopper's 300k) is that env's
+  imitation_check_<env>_<platform>.json, which README's table reads; another budget or
+  variant gets a suffix."""
+  from experiments import common, imitation_check as ic
+  name = lambda env, variant, tag: ic.summary_path(Path("r"), env, "cpu", variant, tag).name
+  v = common.CHECK_VARIANT
+  assert name("halfcheetah", v, "_utd1-80k-h64") == "imitation_check_halfcheetah_cpu.json"
+  assert name("hopper", v, "_utd1-300k-h64") == "imitation_check_hopper_cpu.json"
+  assert (name("halfcheetah", v, "_utd1-300k-h64")
+          == f"imitation_check_halfcheetah_cpu_{v}_utd1-300k-h64.json")
+  assert (name("hopper", "unit-absorbing", "_utd1-300k-h64")
+          == "imitation_check_hopper_cpu_unit-absorbing_utd1-300k-h64.json")
