@@ -14,7 +14,7 @@ benchmark measures):
   ours : `swil_jax.train` with algo "sac" (swil_jax/sac.py): the actor and temperature step
          on every `policy_delay`-th update, target entropy -target_entropy_scale x A, a
          prefill of uniform random actions, flax's lecun_normal init, log std squashed into
-         [-5, 2]. `--variant` picks a row of `VARIANTS` (its SAC fields on top of SHARED).
+         [-5, 2] (sac.policy_std; "softplus-std" takes Brax's). `--variant` picks a row of `VARIANTS` (its SAC fields on top of SHARED).
   brax : `brax.training.agents.sac.train` through `common.train_expert` (the trainer of
          experiments/train_expert.py, and
          `swil_jax.brax_compat`): every update steps the actor and temperature (alpha lr
@@ -59,6 +59,10 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "defaults": {},
     "policy-delay-1": {"policy_delay": 1},
     "policy-delay-1-entropy-0.5": {"policy_delay": 1, "target_entropy_scale": 0.5},
+    # Brax's std (softplus(raw) + 0.001: 0.69 at raw 0, against 0.22 for ours), alone and
+    # with Brax's every-update actor step
+    "softplus-std": {"policy_std": "softplus"},
+    "policy-delay-1-softplus-std": {"policy_delay": 1, "policy_std": "softplus"},
 }
 # CleanRL's published sac_continuous_action.py on gym HalfCheetah-v2 (mean of 3 seeds, the
 # stochastic policy's training return): read off the learning-curve figure of CleanRL's docs
@@ -286,7 +290,8 @@ def figure(data: dict, path: Path) -> None:
     return
   fig, axes = plt.subplots(1, len(envs), figsize=(4.2 * len(envs), 3.4), squeeze=False)
   colors = {"brax": "k", "defaults": "tab:red", "policy-delay-1": "tab:blue",
-            "policy-delay-1-entropy-0.5": "tab:green"}
+            "policy-delay-1-entropy-0.5": "tab:green", "softplus-std": "tab:purple",
+            "policy-delay-1-softplus-std": "tab:orange"}
   for ax, env in zip(axes[0], envs):
     norm = data["demo_return"][env]
     for key, entry in sorted(data["entries"].items()):

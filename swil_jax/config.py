@@ -32,7 +32,8 @@ REWARD_RULES = ("nearest", "right")       # swil_jax/rewards/sliced_wasserstein.
 ATOM_WEIGHTS = ("unit", "1/n")
 REWARD_FORMS = ("replacement", "transport", "potential")  # rewards/sliced_wasserstein.py: FORMS
 ACTIVATIONS = ("tanh", "relu", "elu", "silu")  # swil_jax/rewards/projection.py: _ACTIVATIONS
-DAC_REWARDS = ("logit", "softplus")       # swil_jax/rewards/baselines.py
+DAC_REWARDS = ("logit", "softplus")
+POLICY_STDS = ("log_range", "softplus")   # swil_jax/sac.py: TanhGaussianPolicy       # swil_jax/rewards/baselines.py
 BC_LOSSES = ("mse", "nll")                # swil_jax/learners/bc.py
 
 # The algorithms (`--algo NAME`) with their one-line meaning in `--help` and README's
@@ -203,6 +204,11 @@ class SACConfig:
   policy_delay: int = _opt(2, "actor and temperature step on every k-th SAC update only "
                            "(the critic and the target nets on every one; TD3-style); 2 "
                            "(the default) as in the authors' SAC", minimum=1)
+  policy_std: str = _opt("log_range", "the pre-tanh Gaussian's std from the actor's raw "
+                         "output: log_range (the default, the authors' and CleanRL's SAC) "
+                         "squashes log std into [-5, 2] by a tanh (std 0.22 at raw 0); "
+                         "softplus (Brax's SAC) takes softplus(raw) + 0.001 (0.69 at raw 0)",
+                         choices=POLICY_STDS)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -24,12 +24,15 @@ import jax.numpy as jnp
 import optax
 
 from swil_jax import optim
-from swil_jax.config import SACConfig
+from swil_jax.config import POLICY_STDS, SACConfig
 from swil_jax.types import Metrics, Params, Transition
 
-# log_std is squashed smoothly into [LOG_STD_MIN, LOG_STD_MAX] (authors' SAC).
+# sac.policy_std "log_range": log std squashed smoothly into [LOG_STD_MIN, LOG_STD_MAX]
+# (authors' SAC).
 LOG_STD_MIN = -5.0
 LOG_STD_MAX = 2.0
+# sac.policy_std "softplus": std = softplus(raw) + SOFTPLUS_MIN_STD (Brax's SAC).
+SOFTPLUS_MIN_STD = 1e-3
 # Normalized observations are clipped to +-NORMALIZED_OBS_CLIP; feature std is
 # floored at STD_MIN so constant features do not blow up.
 NORMALIZED_OBS_CLIP = 10.0
@@ -54,18 +57,32 @@ class MLP(nn.Module):
     return nn.Dense(self.out_size)(x)
 
 
+def log_std_from_raw(raw: jax.Array, policy_std: str) -> jax.Array:
+  """The actor's raw std outputs [..., A] -> log std [..., A] of the pre-tanh Gaussian.
+
+  log_range (the authors' and CleanRL's SAC): LOG_STD_MIN + (LOG_STD_MAX - LOG_STD_MIN)
+  (tanh(raw) + 1) / 2, a std in [e^-5, e^2], e^-1.5 = 0.22 at raw 0. softplus (Brax's
+  NormalTanhDistribution): std = softplus(raw) + SOFTPLUS_MIN_STD, 0.69 at raw 0, so a
+  freshly initialized actor explores about 3x wider.
+  """
+  if policy_std == "log_range":
+    return LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (jnp.tanh(raw) + 1.0)
+  if policy_std == "softplus":
+    return jnp.log(jax.nn.softplus(raw) + SOFTPLUS_MIN_STD)
+  raise ValueError(f"sac.policy_std must be one of {POLICY_STDS}, got {policy_std!r}")
+
+
 class TanhGaussianPolicy(nn.Module):
   """obs [..., O] -> (mean [..., A], log_std [..., A]) of the pre-tanh Gaussian."""
   hidden: tuple[int, ...]
   action_size: int
+  policy_std: str = "log_range"
 
   @nn.compact
   def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
     out = MLP(self.hidden, 2 * self.action_size)(obs)
-    mean, raw_log_std = jnp.split(out, 2, axis=-1)
-    log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (
-        jnp.tanh(raw_log_std) + 1.0)
-    return mean, log_std
+    mean, raw_std = jnp.split(out, 2, axis=-1)
+    return mean, log_std_from_raw(raw_std, self.policy_std)
 
 
 class TwinQ(nn.Module):
@@ -98,7 +115,8 @@ def make_networks(obs_size: int, action_size: int, cfg: SACConfig
   Args:
     obs_size: O.
     action_size: A.
-    cfg: hidden sizes and whether the Q net uses LayerNorm.
+    cfg: hidden sizes, the actor's std parametrization (policy_std) and whether the Q
+      net uses LayerNorm.
 
   Returns:
     SACNetworks.
@@ -107,7 +125,7 @@ def make_networks(obs_size: int, action_size: int, cfg: SACConfig
     raise ValueError(f'obs_size and action_size must be >= 1, got {obs_size} '
                      f'and {action_size}')
   return SACNetworks(
-      policy=TanhGaussianPolicy(tuple(cfg.policy_hidden), action_size),
+      policy=TanhGaussianPolicy(tuple(cfg.policy_hidden), action_size, cfg.policy_std),
       q=TwinQ(tuple(cfg.q_hidden), layer_norm=cfg.q_layer_norm),
       obs_size=obs_size, action_size=action_size)
 

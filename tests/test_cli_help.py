@@ -23,7 +23,7 @@ CHOICE_LISTS = {
     "disc.expert_label": config.EXPERT_LABELS, "reward.space": config.SPACES,
     "reward.rule": config.REWARD_RULES, "reward.form": config.REWARD_FORMS,
     "reward.atom_weight": config.ATOM_WEIGHTS, "baselines.dac_reward": config.DAC_REWARDS,
-    "bc.loss": config.BC_LOSSES, "algo": config.ALGORITHMS,
+    "bc.loss": config.BC_LOSSES, "algo": config.ALGORITHMS, "sac.policy_std": config.POLICY_STDS,
 }
 
 
@@ -59,9 +59,11 @@ def test_every_field_has_help_and_its_choices_are_the_lists_validate_checks():
   assert with_choices.keys() == CHOICE_LISTS.keys()
   for name, choices in with_choices.items():
     assert choices is CHOICE_LISTS[name], name   # the same object, not a copy
+  from swil_jax import sac
   from swil_jax.learners import bc
   from swil_jax.rewards import baselines
   assert baselines.DAC_REWARDS is config.DAC_REWARDS and bc.BC_LOSSES is config.BC_LOSSES
+  assert sac.POLICY_STDS is config.POLICY_STDS
 
 
 def test_help_lists_every_flag_with_its_meaning_values_and_default(capsys):

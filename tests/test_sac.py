@@ -216,6 +216,45 @@ def test_log_prob_matches_formula_and_samples():
   assert np.all((log_std >= sac.LOG_STD_MIN) & (log_std <= sac.LOG_STD_MAX))
 
 
+def test_policy_std_parametrizations_against_hand_computed_values():
+  raw = jnp.array([-3.0, 0.0, 0.5, 4.0])
+  # log_range: -5 + 3.5 (tanh(raw) + 1); softplus: log(log(1 + e^raw) + 0.001)
+  np.testing.assert_allclose(
+      np.exp(sac.log_std_from_raw(raw, "log_range")),
+      np.exp(-5.0 + 3.5 * (np.tanh(np.asarray(raw, np.float64)) + 1.0)), rtol=1e-5)
+  np.testing.assert_allclose(
+      np.exp(sac.log_std_from_raw(raw, "softplus")),
+      np.log1p(np.exp(np.asarray(raw, np.float64))) + 0.001, rtol=1e-5)
+  # at raw 0 (a fresh actor's typical output): e^-1.5 = 0.2231 vs ln 2 + 0.001 = 0.6941
+  assert float(jnp.exp(sac.log_std_from_raw(jnp.zeros(()), "log_range"))) == \
+      pytest.approx(0.22313, abs=1e-5)
+  assert float(jnp.exp(sac.log_std_from_raw(jnp.zeros(()), "softplus"))) == \
+      pytest.approx(0.69415, abs=1e-5)
+  with pytest.raises(ValueError, match="policy_std"):
+    sac.log_std_from_raw(raw, "exp")
+
+
+def test_softplus_policy_std_reaches_the_actor_and_its_log_prob():
+  cfg = dataclasses.replace(SMALL, policy_std="softplus")
+  nets = sac.make_networks(OBS, ACT, cfg)
+  state = sac.init(nets, jax.random.key(0), cfg)
+  obs = jax.random.normal(jax.random.key(1), (4096, OBS))
+  mean, log_std = nets.policy.apply(state.policy_params, obs)
+  # the same params under the default parametrization give the tanh-ranged std
+  _, log_std_default = NETS.policy.apply(state.policy_params, obs)
+  raw = np.arctanh((np.asarray(log_std_default, np.float64) + 5.0) / 3.5 - 1.0)
+  np.testing.assert_allclose(np.exp(log_std), np.log1p(np.exp(raw)) + 0.001,
+                             rtol=1e-3, atol=1e-5)
+  # the sampled actions' spread follows the wider std: pre-tanh u = atanh(a) has std
+  # sigma around its mean, averaged over observations
+  action, log_prob = sac.sample_and_log_prob(nets, state, obs, jax.random.key(2))
+  u = np.arctanh(np.clip(np.asarray(action, np.float64), -1 + 1e-6, 1 - 1e-6))
+  z = (u - np.asarray(mean)) / np.exp(np.asarray(log_std, np.float64))
+  assert np.std(z) == pytest.approx(1.0, abs=0.05)
+  np.testing.assert_allclose(sac.policy_log_prob(nets, state, obs, action), log_prob,
+                             rtol=1e-3, atol=1e-3)
+
+
 def test_log_prob_is_a_density_on_the_box():
   # 1-D actions: the density integrates to 1 over (-1, 1).
   nets = sac.make_networks(OBS, 1, SMALL)
