@@ -13,8 +13,9 @@ benchmark measures):
 
   ours : `swil_jax.train` with algo "sac" (swil_jax/sac.py): the actor and temperature step
          on every `policy_delay`-th update, target entropy -target_entropy_scale x A, a
-         prefill of uniform random actions, flax's lecun_normal init, log std squashed into
-         [-5, 2] (sac.policy_std; "softplus-std" takes Brax's). `--variant` picks a row of `VARIANTS` (its SAC fields on top of SHARED).
+         prefill of uniform random actions (prefill_actions), flax's lecun_normal init, log
+         std squashed into [-5, 2] (sac.policy_std). `--variant` picks a row of `VARIANTS`
+         (its SAC and prefill fields on top of SHARED).
   brax : `brax.training.agents.sac.train` through `common.train_expert` (the trainer of
          experiments/train_expert.py, and
          `swil_jax.brax_compat`): every update steps the actor and temperature (alpha lr
@@ -63,7 +64,11 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # with Brax's every-update actor step
     "softplus-std": {"policy_std": "softplus"},
     "policy-delay-1-softplus-std": {"policy_delay": 1, "policy_std": "softplus"},
+    # Brax's prefill, by the initial policy (ours: uniform actions), with Brax's std
+    "policy-prefill-softplus-std": {"prefill_actions": "policy", "policy_std": "softplus"},
 }
+# VARIANTS' keys that are TrainConfig fields; the others are SACConfig's.
+TOP_LEVEL = ("prefill_actions",)
 # CleanRL's published sac_continuous_action.py on gym HalfCheetah-v2 (mean of 3 seeds, the
 # stochastic policy's training return): read off the learning-curve figure of CleanRL's docs
 # (docs/rl-algorithms/sac/HalfCheetah-v2.png, about +-100; its 1M point matches the docs
@@ -138,9 +143,11 @@ def our_config(env: str, steps: int, args: argparse.Namespace):
                   batch_size=s["batch_size"], policy_hidden=width, q_hidden=width,
                   normalize_observations=s["normalize_observations"])
   # SHARED["reward_scaling"] is 1: our env reward enters unscaled (reward.scale 1, the default).
-  sac = dataclasses.replace(sac, **VARIANTS[args.variant])
+  change = dict(VARIANTS[args.variant])
+  top = {k: change.pop(k) for k in TOP_LEVEL if k in change}
+  sac = dataclasses.replace(sac, **change)
   every = eval_every(steps, args.num_evals)
-  return TrainConfig(
+  return TrainConfig(**top,
       env=EnvConfig(name=env, backend="mjx", episode_length=1000), sac=sac, algo="sac",
       num_envs=s["num_envs"], utd_ratio=s["grad_updates_per_step"] / s["num_envs"],
       total_steps=steps, learning_starts=s["min_replay_size"],
@@ -291,7 +298,8 @@ def figure(data: dict, path: Path) -> None:
   fig, axes = plt.subplots(1, len(envs), figsize=(4.2 * len(envs), 3.4), squeeze=False)
   colors = {"brax": "k", "defaults": "tab:red", "policy-delay-1": "tab:blue",
             "policy-delay-1-entropy-0.5": "tab:green", "softplus-std": "tab:purple",
-            "policy-delay-1-softplus-std": "tab:orange"}
+            "policy-delay-1-softplus-std": "tab:orange",
+            "policy-prefill-softplus-std": "tab:brown"}
   for ax, env in zip(axes[0], envs):
     norm = data["demo_return"][env]
     for key, entry in sorted(data["entries"].items()):

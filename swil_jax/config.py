@@ -33,7 +33,8 @@ ATOM_WEIGHTS = ("unit", "1/n")
 REWARD_FORMS = ("replacement", "transport", "potential")  # rewards/sliced_wasserstein.py: FORMS
 ACTIVATIONS = ("tanh", "relu", "elu", "silu")  # swil_jax/rewards/projection.py: _ACTIVATIONS
 DAC_REWARDS = ("logit", "softplus")
-POLICY_STDS = ("log_range", "softplus")   # swil_jax/sac.py: TanhGaussianPolicy       # swil_jax/rewards/baselines.py
+POLICY_STDS = ("log_range", "softplus")   # swil_jax/sac.py: TanhGaussianPolicy
+PREFILL_ACTIONS = ("uniform", "policy")   # swil_jax/learners/offpolicy.py: init       # swil_jax/rewards/baselines.py
 BC_LOSSES = ("mse", "nll")                # swil_jax/learners/bc.py
 
 # The algorithms (`--algo NAME`) with their one-line meaning in `--help` and README's
@@ -398,8 +399,12 @@ class TrainConfig:
   total_steps: int = _opt(1_000_000, "env steps (all envs together), prefill included",
                           minimum=1)
   utd_ratio: float = _opt(1.0, "SAC gradient updates per env step", exclusive_minimum=0.0)
-  learning_starts: int = _opt(5000, "env steps of uniform random actions before learning "
-                              "(the prefill)", minimum=0)
+  learning_starts: int = _opt(5000, "env steps of the prefill (prefill_actions) before "
+                              "learning", minimum=0)
+  prefill_actions: str = _opt("uniform", "the prefill's actions: uniform (the default, the "
+                              "authors' and CleanRL's SAC) in [-1, 1]^A, or policy: the "
+                              "initial SAC policy's samples (Brax's SAC)",
+                              choices=PREFILL_ACTIONS)
   buffer_size: int = _opt(1_000_000, "replay capacity (FIFO)", minimum=1)
   eval_every: int = _opt(50_000, "env steps between evaluations (deterministic policy, "
                          "ground-truth reward)", minimum=1)

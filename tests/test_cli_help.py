@@ -24,6 +24,7 @@ CHOICE_LISTS = {
     "reward.rule": config.REWARD_RULES, "reward.form": config.REWARD_FORMS,
     "reward.atom_weight": config.ATOM_WEIGHTS, "baselines.dac_reward": config.DAC_REWARDS,
     "bc.loss": config.BC_LOSSES, "algo": config.ALGORITHMS, "sac.policy_std": config.POLICY_STDS,
+    "prefill_actions": config.PREFILL_ACTIONS,
 }
 
 
@@ -96,8 +97,8 @@ def test_help_lists_every_flag_with_its_meaning_values_and_default(capsys):
   assert ("--num_envs INT|none parallel envs; none: the env's own (128 for ant, halfcheetah, "
           "hopper, humanoid, walker2d; 1 for the others) (default none; >= 1)") in text
   assert "--sac.tau FLOAT Polyak rate of the target critics (default 0.005; in (0, 1])" in text
-  assert "--learning_starts INT env steps of uniform random actions before learning (the " \
-      "prefill) (default 5000; >= 0)" in text
+  assert "--learning_starts INT env steps of the prefill (prefill_actions) before learning " \
+      "(default 5000; >= 0)" in text
   assert "--shard_seeds {true,false} split the seed axis over all devices when seeds % devices" \
       in text
   assert "--preset {fast,authors,max-sw,cpu,probe}" in text

@@ -349,3 +349,29 @@ def test_bad_config_raises():
                                                           init_alpha=0.0))
   with pytest.raises(ValueError, match='action_size'):
     sac.make_networks(OBS, 0, SMALL)
+
+
+# ----------------------------------------------------------------------------- the prefill
+
+@pytest.mark.parametrize("prefill_actions", ["uniform", "policy"])
+def test_prefill_actions_uniform_or_the_initial_policys(prefill_actions):
+  """The replay's first learning_starts rows are the prefill: uniform actions in [-1, 1]
+  (std 1/sqrt(3) = 0.577 per dimension), or the initial policy's samples, whose log std at
+  init is near the log_range midpoint -1.5 (std 0.22 before the tanh)."""
+  from conftest import GOAL_ENV
+  from swil_jax import train
+  from swil_jax.config import TrainConfig
+  prefill = 256
+  cfg = TrainConfig(env=GOAL_ENV, algo="sac", num_envs=4, total_steps=prefill + 64,
+                    learning_starts=prefill, log_every=64, eval_every=64, eval_episodes=1,
+                    checkpoint_every=0, buffer_size=1024, prefill_actions=prefill_actions,
+                    sac=SACConfig(batch_size=32, policy_hidden=(16, 16), q_hidden=(16, 16)))
+  result = train.train(cfg)
+  actions = np.asarray(result.state.replay.data.action[0, :prefill], np.float64)
+  assert actions.shape[0] == prefill and np.all(np.abs(actions) <= 1)
+  if prefill_actions == "uniform":
+    assert np.std(actions) == pytest.approx(1 / np.sqrt(3), abs=0.04)
+    assert np.mean(np.abs(actions) > 0.5) == pytest.approx(0.5, abs=0.06)
+  else:
+    assert 0.1 < np.std(actions) < 0.35
+    assert np.mean(np.abs(actions) > 0.9) < 0.01   # a uniform prefill puts 10% there

@@ -9,7 +9,8 @@ P * E / D ~= DiscConfig.update_every env steps. A *chunk* is a `lax.scan` over
 periods covering `log_every` env steps; it is the one jitted (and seed-vmapped)
 training function. The host loop (swil_jax/train.py) only logs, evaluates and
 checkpoints between chunks. Before the first chunk, a prefill scan fills the buffer
-with `learning_starts` uniformly random actions, then runs one period's discriminator
+with `learning_starts` env steps of uniformly random actions (or, with prefill_actions
+"policy", the initial policy's samples), then runs one period's discriminator
 updates so that the reward has atoms. `OffPolicySizes` holds these loop sizes
 (`make_sizes`); the host loop sees only the `pipeline.Schedule` made from them
 (`make_schedule`).
@@ -42,7 +43,7 @@ class OffPolicySizes:
     iters_per_period: P, iterations of one period.
     disc_updates_per_period: D, imitation (projection-net/discriminator) updates at the
       end of each period (and once after the prefill); 0 for a reward that makes none.
-    prefill_iters: random-action iterations of `init` (learning_starts / E, rounded up).
+    prefill_iters: prefill iterations of `init` (learning_starts / E, rounded up).
     periods_per_chunk: periods of one chunk (log_every / (P E), rounded).
   """
   num_envs: int
@@ -252,7 +253,7 @@ def make_train(cfg: TrainConfig, env: Any, eval_env: Any, imit: ImitationReward,
                        key=key, env_steps=jnp.zeros((), jnp.int32))
 
     def prefill_one(s, k):
-      return collect(s, k, random_actions=True)[0], None
+      return collect(s, k, random_actions=cfg.prefill_actions == "uniform")[0], None
     state, _ = jax.lax.scan(prefill_one, state, jax.random.split(k_prefill, sizes.prefill_iters))
     if sizes.disc_updates_per_period:
       key, k_disc = jax.random.split(state.key)
