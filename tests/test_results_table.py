@@ -49,9 +49,10 @@ def test_the_table_follows_the_result_files(tmp_path, monkeypatch):
       assert cells[4].startswith("`python ") and cells[5], row
       assert commits and all(len(c) == 7 and int(c, 16) >= 0 for c in commits), row
   assert ("| hopper | the imitation check, 4 arms in one program: 2 seeds, 300k env steps, 16 envs, "
-          "UTD 1, SAC nets 64x64 | SWIL 0.94 / 1.02, zeroed 0.34 / 0.00, flipped 0.00 / 0.08, "
-          "SAC 0.74 / 0.41 | check passes, vs SAC passes | "
-          "`python experiments/imitation_check.py --env hopper` | CPU | 4beeea9 |") in table
+          "UTD 1, SAC nets 64x64 | SWIL 0.98 / 1.03, zeroed 0.00 / 0.00, flipped 0.00 / 0.00, "
+          "SAC 1.18 / 1.09 | check passes, vs SAC passes | "
+          "`python experiments/imitation_check.py --env hopper --one-program --cpu-devices 2` | "
+          "CPU | cce6a94 |") in table
 
   results = tmp_path / "results"
   shutil.copytree(rt.RESULTS, results, ignore=shutil.ignore_patterns("runs", "*.png"))
@@ -62,7 +63,7 @@ def test_the_table_follows_the_result_files(tmp_path, monkeypatch):
   d["arms"]["swil"]["normalized_per_seed"][0] = 0.5
   f.write_text(json.dumps(d))
   changed = rt.markdown_table()
-  assert "SWIL 0.50 / 1.02" in changed and changed != table
+  assert "SWIL 0.50 / 1.03" in changed and changed != table
   assert rt.readme_with_table(README.read_text()) != README.read_text()
 
 
