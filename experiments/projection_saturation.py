@@ -51,7 +51,10 @@ def cell_record(results: Path, cell: str, sac: list | None) -> dict:
            "disc_sw2_per_seed": [r["disc_sw2_per_seed"] for r in rows],
            "eval_env_steps": [c["env_steps"] for c in rec["curve"]],
            "eval_normalized_per_seed": [c["normalized_per_seed"] for c in rec["curve"]]}
-  return {"cell": cell, "env": rec["env"], "variant": rec.get("variant"),
+  # a scaled arm (x10, x1/256: common.arm_factor) is named with its variant
+  arm = rec.get("arm")
+  variant = rec.get("variant") if arm in (None, "swil") else f"{rec.get('variant')} {arm}"
+  return {"cell": cell, "env": rec["env"], "variant": variant,
           "env_steps": rec["env_steps"], "commit": rec.get("commit"), "seeds": seeds,
           "curve": curve}
 
