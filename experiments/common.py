@@ -212,6 +212,10 @@ FACTORS = {
     "max-sw": {"disc": {"loss": "max_sw"}},
     "alpha-lr-3e-4": {"sac": {"alpha_lr": 3e-4}},
     "no-policy-delay": {"sac": {"policy_delay": 1}},
+    # Brax's SAC's actor std (softplus(raw) + 0.001: 0.69 for a fresh actor, ours 0.22) and
+    # its prefill by the initial policy: wider early exploration, for every arm's learner
+    "softplus-std": {"sac": {"policy_std": "softplus"}},
+    "policy-prefill": {"prefill_actions": "policy"},
     "absorbing": {"reward": {"absorbing": True}},
     "standardize": {"reward": {"standardize": True}},
     "10-slices": {"disc": {"num_slices": 10}},
