@@ -32,9 +32,9 @@ REWARD_RULES = ("nearest", "right")       # swil_jax/rewards/sliced_wasserstein.
 ATOM_WEIGHTS = ("unit", "1/n")
 REWARD_FORMS = ("replacement", "transport", "potential")  # rewards/sliced_wasserstein.py: FORMS
 ACTIVATIONS = ("tanh", "relu", "elu", "silu")  # swil_jax/rewards/projection.py: _ACTIVATIONS
-DAC_REWARDS = ("logit", "softplus")
-POLICY_STDS = ("log_range", "softplus")   # swil_jax/sac.py: TanhGaussianPolicy
-PREFILL_ACTIONS = ("uniform", "policy")   # swil_jax/learners/offpolicy.py: init       # swil_jax/rewards/baselines.py
+DAC_REWARDS = ("logit", "softplus")       # swil_jax/rewards/baselines.py
+POLICY_STDS = ("log_range", "softplus")   # swil_jax/sac.py: log_std_from_raw
+PREFILL_ACTIONS = ("uniform", "policy")   # swil_jax/learners/offpolicy.py: make_train's init
 BC_LOSSES = ("mse", "nll")                # swil_jax/learners/bc.py
 
 # The algorithms (`--algo NAME`) with their one-line meaning in `--help` and README's
