@@ -217,6 +217,7 @@ ROWS: list[Callable[[], list]] = [
                 "fourth arm)"),
     *[imitation_check(f"imitation_check_{env}_cpu.json")
       for env in ("hopper", "walker2d", "ant", "halfcheetah")],
+    imitation_check("imitation_check_ant_gpu_authors-unit-weight_utd1-1000k-e16.json"),
     cells([f"imitation/humanoid_authors-unit-weight_{a}_utd1-60k-h64.json"
            for a in ("swil", "zero", "sac")],
           "imitation/humanoid_authors-unit-weight_{swil,zero,sac}_utd1-60k-h64.json",
