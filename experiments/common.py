@@ -211,6 +211,10 @@ FACTORS = {
     "expert-label-1": {"disc": {"expert_label": 1}},
     "max-sw": {"disc": {"loss": "max_sw"}},
     "alpha-lr-3e-4": {"sac": {"alpha_lr": 3e-4}},
+    # A fixed temperature at about where SWIL's tuned alpha settles on halfcheetah (0.001-0.005
+    # by 40k env steps), from the first update: does the tuned alpha's fall delay learning?
+    "fixed-alpha-0.002": {"sac": {"learn_alpha": False, "init_alpha": 0.002}},
+    "fixed-alpha-0.01": {"sac": {"learn_alpha": False, "init_alpha": 0.01}},
     "no-policy-delay": {"sac": {"policy_delay": 1}},
     # Brax's SAC's actor std (softplus(raw) + 0.001: 0.69 for a fresh actor, ours 0.22) and
     # its prefill by the initial policy: wider early exploration, for every arm's learner

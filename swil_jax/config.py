@@ -197,6 +197,9 @@ class SACConfig:
   policy_hidden: tuple[int, ...] = _opt((256, 256), "actor MLP widths", minimum=1)
   q_hidden: tuple[int, ...] = _opt((256, 256), "twin-Q MLP widths", minimum=1)
   init_alpha: float = _opt(1.0, "initial entropy temperature alpha", exclusive_minimum=0.0)
+  learn_alpha: bool = _opt(True, "tune alpha toward the target entropy (the default); false "
+                           "keeps it at sac.init_alpha for the whole run (a fixed "
+                           "temperature, as in the first SAC)")
   target_entropy_scale: float = _opt(1.0, "target entropy = -target_entropy_scale * "
                                      "action size", finite=True)
   normalize_observations: bool = _opt(False, "running mean/std observation normalisation")

@@ -463,6 +463,9 @@ def update(nets: SACNetworks, state: SACState, batch: Transition,
     log_alpha, alpha_opt_state = keep((log_alpha, alpha_opt_state),
                                       (state.log_alpha, state.alpha_opt_state))
 
+  if not cfg.learn_alpha:   # a fixed temperature: log alpha and its Adam state stay put
+    log_alpha, alpha_opt_state = state.log_alpha, state.alpha_opt_state
+
   new_state = state.replace(
       policy_params=policy_params, q_params=q_params,
       target_q_params=target_q_params, log_alpha=log_alpha,

@@ -195,6 +195,32 @@ def test_target_update_is_polyak_by_hand():
   assert diff > 0
 
 
+def test_fixed_temperature_keeps_alpha_and_the_rest_of_the_update():
+  """learn_alpha False: log alpha and its Adam state stay at their initial values over
+  updates whose tuned twin moves alpha; the critic and actor steps are the tuned run's
+  (the first update uses alpha before its step in both, so they agree exactly)."""
+  nets = NETS
+  state0 = _init(jax.random.key(0))
+  batch = _random_batch(jax.random.key(1), reward=lambda a: a[:, 0],
+                        termination=0.0, truncation=0.0)
+  fixed = dataclasses.replace(SMALL, learn_alpha=False)
+  tuned1, _ = _update(nets, state0, batch, jax.random.key(2), SMALL)
+  fixed1, m = _update(nets, state0, batch, jax.random.key(2), fixed)
+  assert float(tuned1.log_alpha) != float(state0.log_alpha)
+  assert float(fixed1.log_alpha) == float(state0.log_alpha)
+  for a, b in zip(jax.tree.leaves(fixed1.alpha_opt_state),
+                  jax.tree.leaves(state0.alpha_opt_state)):
+    np.testing.assert_array_equal(a, b)
+  for a, b in zip(jax.tree.leaves((fixed1.q_params, fixed1.policy_params)),
+                  jax.tree.leaves((tuned1.q_params, tuned1.policy_params))):
+    np.testing.assert_array_equal(a, b)
+  state = fixed1
+  for i in range(3, 8):
+    state, m = _update(nets, state, batch, jax.random.key(i), fixed)
+  np.testing.assert_allclose(float(m["alpha"]), float(jnp.exp(state0.log_alpha)), rtol=0)
+  assert int(state.steps) == 6
+
+
 def test_log_prob_matches_formula_and_samples():
   nets, state = NETS, _init(jax.random.key(0))
   obs = jax.random.normal(jax.random.key(1), (8, OBS))
