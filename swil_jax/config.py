@@ -406,7 +406,8 @@ class TrainConfig:
                               "learning", minimum=0)
   prefill_actions: str = _opt("uniform", "the prefill's actions: uniform (the default, the "
                               "authors' and CleanRL's SAC) in [-1, 1]^A, or policy: the "
-                              "initial SAC policy's samples (Brax's SAC)",
+                              "initial SAC policy's samples (Brax's SAC); a learner without "
+                              "replay (gail-ppo, bc) takes the default only",
                               choices=PREFILL_ACTIONS)
   buffer_size: int = _opt(1_000_000, "replay capacity (FIFO)", minimum=1)
   eval_every: int = _opt(50_000, "env steps between evaluations (deterministic policy, "

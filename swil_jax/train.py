@@ -41,7 +41,7 @@ def validate(cfg: TrainConfig, *, seeds: int = 1, devices: Optional[Sequence[Any
 
   `validation.validate` (every config field), then what cfg.algo's row of the algorithm
   table (swil_jax/algorithms.py) asks: `validation.check_replay` for a learner with a
-  replay buffer, `check_reward_factors` (arms need a learner that takes them), then
+  replay buffer (`validation.check_no_replay` for one without), `check_reward_factors` (arms need a learner that takes them), then
   `sharding.plan`, the device layout, decided here once from the learner's `shard_seeds` /
   `shard_envs` (shard_envs sizes that must split over `devices`, default jax.devices();
   multi-process rules; seed sharding sees all len(reward_factors) * seeds runs). Raises
@@ -55,6 +55,8 @@ def validate(cfg: TrainConfig, *, seeds: int = 1, devices: Optional[Sequence[Any
   row = algorithms.algorithm(cfg.algo)
   if row.learner.replay:
     validation.check_replay(cfg, row.update_batch_fields)
+  else:
+    validation.check_no_replay(cfg, row.learner.name)
   factors = check_reward_factors(cfg, reward_factors)
   check_env_reward_factors(cfg, factors, env_reward_factors)
   runs = seeds * (len(factors) if factors is not None else 1)

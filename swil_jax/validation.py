@@ -139,6 +139,17 @@ def validate(cfg: TrainConfig, *, seeds: int = 1) -> None:
        f"got {cfg.sac.discount}")
 
 
+def check_no_replay(cfg: TrainConfig, learner: str) -> None:
+  """The rule of a learner without a replay buffer (PPO, BC): the prefill's own field,
+  prefill_actions, has nothing to act on, so a value other than its default is refused
+  rather than ignored. ConfigError naming the field."""
+  default = field_value(TrainConfig(), "prefill_actions")
+  _need(cfg.prefill_actions == default,
+        f"prefill_actions ({cfg.prefill_actions!r}) chooses the replay prefill's actions; "
+        f"algo {cfg.algo!r} (the {learner} learner) has no replay buffer: leave it at "
+        f"{default!r}")
+
+
 def check_replay(cfg: TrainConfig, update_batch_fields: Sequence[str]) -> None:
   """The rules of a learner that samples a replay buffer (`pipeline.Learner.replay`): its
   slots, its prefill (learning_starts) against the SAC batch and the imitation update batch

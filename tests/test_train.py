@@ -287,3 +287,16 @@ def test_oversized_buffer_is_refused_before_compiling(goal_demos, tmp_path):
   assert not (out / "config.json").exists()
   with pytest.raises(config_lib.ConfigError, match="at most 2\\*\\*31 - 1: replay slots are int32"):
     train.validate(tiny(goal_demos, env=GOAL_ENV, buffer_size=2**31))
+
+
+@pytest.mark.parametrize("algo", ["gail-ppo", "bc"])
+def test_prefill_actions_refused_by_a_learner_without_replay(goal_demos, algo):
+  """PPO and BC have no replay prefill: a non-default prefill_actions is refused by name
+  before anything is built; the default passes the same check (the off-policy learner
+  takes either value)."""
+  cfg = tiny(goal_demos, env=GOAL_ENV, algo=algo)
+  train.validate(cfg)
+  with pytest.raises(config_lib.ConfigError,
+                     match=rf"prefill_actions \('policy'\).*algo '{algo}'.*no replay buffer"):
+    train.validate(dataclasses.replace(cfg, prefill_actions="policy"))
+  train.validate(tiny(goal_demos, env=GOAL_ENV, prefill_actions="policy"))
