@@ -258,6 +258,12 @@ VARIANTS = {
                                                    "atom_weight": "unit", "absorbing": True}},
     "authors-transport-absorbing": {"reward": {"rule": "nearest", "atom_weight": "unit",
                                                "form": "transport", "absorbing": True}},
+    # The two single factors that lifted halfcheetah's SWIL most at its check's budget, at
+    # once: the reward recomputed per SAC batch (no stale rewards in the replay) and a
+    # spectrally normalized projection net (kept off the tanh's ends).
+    "authors-unit-weight-relabel-spectral-norm": {"reward": {"atom_weight": "unit",
+                                                             "relabel": True},
+                                                  "disc": {"spectral_norm": True}},
     # The Kantorovich-potential reward (rewards/sliced_wasserstein.py: kantorovich_potential)
     # on standardized, unbounded slices, unit weights (the potential is already per
     # probability measure).
