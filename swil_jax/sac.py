@@ -451,8 +451,12 @@ def update(nets: SACNetworks, state: SACState, batch: Transition,
   def alpha_loss_fn(log_alpha):
     return -jnp.mean(jnp.exp(log_alpha) * entropy_gap), None
 
-  log_alpha, alpha_opt_state, alpha_loss, _ = optim.gradient_step(
-      alpha_loss_fn, state.log_alpha, state.alpha_opt_state, alpha_opt, reduce=mean)
+  if cfg.learn_alpha:
+    log_alpha, alpha_opt_state, alpha_loss, _ = optim.gradient_step(
+        alpha_loss_fn, state.log_alpha, state.alpha_opt_state, alpha_opt, reduce=mean)
+  else:   # a fixed temperature: no step; log alpha and its Adam state stay put
+    log_alpha, alpha_opt_state = state.log_alpha, state.alpha_opt_state
+    alpha_loss = alpha_loss_fn(state.log_alpha)[0]
 
   if cfg.policy_delay > 1 and actor_step is None:
     # actor and temperature step on every policy_delay-th update (decided at run time)
@@ -462,9 +466,6 @@ def update(nets: SACNetworks, state: SACState, batch: Transition,
                                            (state.policy_params, state.policy_opt_state))
     log_alpha, alpha_opt_state = keep((log_alpha, alpha_opt_state),
                                       (state.log_alpha, state.alpha_opt_state))
-
-  if not cfg.learn_alpha:   # a fixed temperature: log alpha and its Adam state stay put
-    log_alpha, alpha_opt_state = state.log_alpha, state.alpha_opt_state
 
   new_state = state.replace(
       policy_params=policy_params, q_params=q_params,

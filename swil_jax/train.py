@@ -41,7 +41,8 @@ def validate(cfg: TrainConfig, *, seeds: int = 1, devices: Optional[Sequence[Any
 
   `validation.validate` (every config field), then what cfg.algo's row of the algorithm
   table (swil_jax/algorithms.py) asks: `validation.check_replay` for a learner with a
-  replay buffer (`validation.check_no_replay` for one without), `check_reward_factors` (arms need a learner that takes them), then
+  replay buffer (`validation.check_no_replay` for one without), `check_reward_factors`
+  (arms need a learner that takes them), then
   `sharding.plan`, the device layout, decided here once from the learner's `shard_seeds` /
   `shard_envs` (shard_envs sizes that must split over `devices`, default jax.devices();
   multi-process rules; seed sharding sees all len(reward_factors) * seeds runs). Raises
