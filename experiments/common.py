@@ -234,6 +234,12 @@ FACTORS = {
     # g's inputs standardized by the demos' feature mean and std (halfcheetah's demo
     # velocities reach 27, humanoid's features 118: a tanh first layer saturates on them).
     "normalize-features": {"reward": {"normalize_features": True}},
+    # g's measurable space without the action (s: the state alone; ss: the state and the
+    # next state): does g separate a fresh policy's uniform actions from the expert's before
+    # it separates their speeds, so that the early reward ranks transitions by their
+    # actions and not by their progress?
+    "space-s": {"reward": {"space": "s"}},
+    "space-ss": {"reward": {"space": "ss"}},
 }
 # The SWIL configurations of the ablation table, from the authors' pipeline
 # (presets.PRESETS["authors"]) with the changes named.
