@@ -240,6 +240,11 @@ FACTORS = {
     # actions and not by their progress?
     "space-s": {"reward": {"space": "s"}},
     "space-ss": {"reward": {"space": "ss"}},
+    # eq. (5) against 256 atoms drawn from the replay is, between atoms, a sawtooth of the
+    # sample's projection (experiments/early_separation.py): the smooth forms rank samples
+    # by where g puts them, on the bounded slice as it is
+    "transport": {"reward": {"form": "transport"}},
+    "potential": {"reward": {"form": "potential"}},
 }
 # The SWIL configurations of the ablation table, from the authors' pipeline
 # (presets.PRESETS["authors"]) with the changes named.

@@ -15,9 +15,16 @@ For each check (experiments/results/imitation_check_<env>_cpu.json) this reads t
 arm's run (experiments/results/imitation/runs/<cell>/metrics.jsonl), and per seed gives the
 last quarter's means of disc_sw2, disc_loss, the reward's std and max / std, its correlation
 with the env reward, beside the final normalized return of SWIL and of the SAC reference of
-the same program. `--cells` adds single cells (variants) of the same env. Writes
-experiments/results/projection_saturation_cpu.{json,md,png}: the table, and disc_sw2 vs env
-steps (one panel per env, each cell's seeds) with the eval curve on a second axis.
+the same program; and the early means of that correlation (env steps 0-20k and 20k-40k):
+does the reward rank the transitions of one step as their own reward does before the policy
+has learned anything? `--cells` adds single cells (variants) of the same env. Writes
+experiments/results/projection_saturation_cpu.{json,md,png}: the table, and per env two
+panels: disc_sw2 vs env steps (each cell's seeds) with the eval curve on a second axis, and
+the reward's correlation with the env reward vs env steps (a running mean over 8 chunks).
+
+`reward_env_corr` is the Pearson correlation, across the envs of one collection step, of the
+reward stored for SAC and the env's own reward (learners/offpolicy.py); a run that relabels
+its SAC batches (reward.relabel) stores the env reward and logs none.
 """
 import argparse
 import json
@@ -28,6 +35,8 @@ ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "experiments" / "results"
 BCE_FLOOR = math.log1p(math.exp(-1.0))   # bounded BCE: both classes at their bound
 KEYS = ("disc_sw2", "disc_loss", "reward_std", "reward_max", "reward_env_corr")
+EARLY = ((0, 20_000), (20_000, 40_000))   # env-step windows of the early correlation
+SMOOTH = 8                                # chunks in the plotted correlation's running mean
 
 
 def last_quarter(rows: list[dict], key: str, seed: int) -> float:
@@ -35,6 +44,22 @@ def last_quarter(rows: list[dict], key: str, seed: int) -> float:
   tail = rows[int(len(rows) * 0.75):]
   vals = [r[f"{key}_per_seed"][seed] for r in tail if f"{key}_per_seed" in r]
   return sum(vals) / len(vals) if vals else float("nan")
+
+
+def window_mean(rows: list[dict], key: str, seed: int, lo: int, hi: int) -> float:
+  """Mean of `key`'s seed `seed` over the chunks with lo < env_steps <= hi (nan if none)."""
+  vals = [r[f"{key}_per_seed"][seed] for r in rows
+          if lo < r["env_steps"] <= hi and f"{key}_per_seed" in r]
+  return sum(vals) / len(vals) if vals else float("nan")
+
+
+def running_mean(xs: list, k: int) -> list:
+  """[len(xs)] mean of the last <= k values at each position (None where xs has none)."""
+  out = []
+  for i in range(len(xs)):
+    win = [x for x in xs[max(0, i - k + 1): i + 1] if x is not None]
+    out.append(sum(win) / len(win) if win else None)
+  return out
 
 
 def cell_record(results: Path, cell: str, sac: list | None) -> dict:
@@ -46,9 +71,13 @@ def cell_record(results: Path, cell: str, sac: list | None) -> dict:
   for s, norm in enumerate(rec["normalized_per_seed"]):
     fig = {k: last_quarter(rows, k, s) for k in KEYS}
     fig["reward_max_over_std"] = fig.pop("reward_max") / fig["reward_std"]
+    for lo, hi in EARLY:
+      fig[f"reward_env_corr_{lo // 1000}k_{hi // 1000}k"] = window_mean(
+          rows, "reward_env_corr", s, lo, hi)
     seeds.append(dict(fig, swil=norm, sac=None if sac is None else sac[s]))
   curve = {"env_steps": [r["env_steps"] for r in rows],
            "disc_sw2_per_seed": [r["disc_sw2_per_seed"] for r in rows],
+           "reward_env_corr_per_seed": [r.get("reward_env_corr_per_seed") for r in rows],
            "eval_env_steps": [c["env_steps"] for c in rec["curve"]],
            "eval_normalized_per_seed": [c["normalized_per_seed"] for c in rec["curve"]]}
   # a scaled arm (x10, x1/256: common.arm_factor) is named with its variant
@@ -80,10 +109,12 @@ def render_md(recs: list[dict]) -> str:
            "(CPU). Per seed, means over the last quarter of training: `disc_sw2` (sliced W2^2 "
            "of replay vs demo projections, at most 4), `disc_loss` (BCE; its floor with "
            f"bounded logits is {BCE_FLOOR:.3f}), the SWIL reward's std and max / std, its "
-           "correlation with the env reward; the final normalized return of SWIL and of SAC on "
+           "correlation with the env reward; that correlation's mean over env steps 0-20k and 20k-40k; "
+           "the final normalized return of SWIL and of SAC on "
            "the env reward in the same program.", "",
            "| env | cell | seed | disc_sw2 | disc_loss | reward std | max / std | corr env r "
-           "| SWIL | SAC | SWIL / SAC |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+           "| corr 0-20k | corr 20-40k | SWIL | SAC | SWIL / SAC |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
   fmt = lambda v: "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.2f}"
   for r in recs:
     for s, f in enumerate(r["seeds"]):
@@ -91,6 +122,7 @@ def render_md(recs: list[dict]) -> str:
       lines.append(f"| {r['env']} | {r['variant']}{'' if r['check'] else ' (variant)'} | {s} "
                    f"| {f['disc_sw2']:.2f} | {f['disc_loss']:.3f} | {f['reward_std']:.3f} | "
                    f"{f['reward_max_over_std']:.1f} | {fmt(f['reward_env_corr'])} | "
+                   f"{fmt(f['reward_env_corr_0k_20k'])} | {fmt(f['reward_env_corr_20k_40k'])} | "
                    f"{f['swil']:.2f} | {fmt(f['sac'])} | {fmt(ratio)} |")
   return "\n".join(lines) + "\n"
 
@@ -100,7 +132,22 @@ def plot(recs: list[dict], out: Path) -> None:
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
   envs = list(dict.fromkeys(r["env"] for r in recs))
-  fig, axes = plt.subplots(1, len(envs), figsize=(4.2 * len(envs), 3.4), squeeze=False)
+  fig, axes = plt.subplots(2, len(envs), figsize=(4.2 * len(envs), 6.6), squeeze=False)
+  for ax, env in zip(axes[1], envs):
+    for i, r in enumerate(x for x in recs if x["env"] == env):
+      rows = r["curve"]["reward_env_corr_per_seed"]
+      seeds = len(r["seeds"])
+      for s in range(seeds):
+        ys = running_mean([None if row is None else row[s] for row in rows], SMOOTH)
+        if any(y is not None for y in ys):
+          ax.plot(r["curve"]["env_steps"], [float("nan") if y is None else y for y in ys],
+                  color=f"C{i}", lw=1.0, label=r["variant"] if s == 0 else None)
+    ax.axhline(0.0, color="k", lw=0.6, ls=":")
+    for lo, hi in EARLY:
+      ax.axvline(hi, color="grey", lw=0.5, ls="--")
+    ax.set_ylim(-0.4, 1.0)
+    ax.set_xlabel("env steps per seed")
+    ax.set_ylabel(f"corr(SWIL reward, env reward)\n(running mean, {SMOOTH} chunks)")
   for ax, env in zip(axes[0], envs):
     twin = ax.twinx()
     for i, r in enumerate(x for x in recs if x["env"] == env):
