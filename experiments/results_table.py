@@ -27,6 +27,9 @@ README_COMMAND = "python experiments/results_table.py --readme README.md"
 # Options that name a scratch directory of the machine that ran a script: they do not change
 # the result, so the table's commands leave them out.
 LOCAL_OPTIONS = ("--work", "--results", "--out")
+# experiments/common.CHECK_VARIANT, the defaults' name in a check file (a check of any other
+# variant names it in its row); tests/test_results_table.py keeps the two equal
+CHECK_VARIANT = "authors-unit-weight"
 ARM_NAMES = {"swil": "SWIL", "zero": "zeroed", "flipped": "flipped", "sac": "SAC",
              "potential": "SWIL", "potential-zero": "zeroed", "potential-flipped": "flipped"}
 BASELINE_NAMES = {"airl": "AIRL", "bc": "BC", "dac": "DAC", "gail": "GAIL",
@@ -138,7 +141,12 @@ def imitation_check(rel: str) -> Callable[[], list]:
     d = _load(rel)
     word = lambda ok: "passes" if ok else "fails"
     verdict = f"check {word(d['passed'])}, vs SAC {word(d['against_reference']['passed'])}"
-    return _row(d["env"], f"the imitation check, 4 arms in one program: {budget_text(d)}",
+    # the arms' programs, as their cells record them (a check may join two programs' cells)
+    runs = {(_load(f"imitation/{a['cell']}.json").get("one_program") or {}).get("run", a["cell"])
+            for a in d["arms"].values()}
+    programs = "one program" if len(runs) == 1 else f"{len(runs)} programs of the same seeds"
+    variant = "" if d["variant"] == CHECK_VARIANT else f" (variant `{d['variant']}`)"
+    return _row(d["env"], f"the imitation check{variant}, 4 arms in {programs}: {budget_text(d)}",
                 _arms_text(d["arms"], ("swil", "zero", "flipped", "sac")), verdict,
                 command_text(d["command"]), device_text(d["device"]),
                 _commits(d["commits"]), rel)
@@ -218,6 +226,10 @@ ROWS: list[Callable[[], list]] = [
     *[imitation_check(f"imitation_check_{env}_cpu.json")
       for env in ("hopper", "walker2d", "ant", "halfcheetah")],
     imitation_check("imitation_check_ant_gpu_authors-unit-weight_utd1-1000k-e16.json"),
+    imitation_check("imitation_check_walker2d_cpu_authors-unit-weight-relabel-spectral-norm"
+                    "_utd1-300k-h64.json"),
+    imitation_check("imitation_check_halfcheetah_gpu_authors-unit-weight-relabel-spectral-norm"
+                    "_utd1-220k-e16.json"),
     cells([f"imitation/humanoid_authors-unit-weight_{a}_utd1-60k-h64.json"
            for a in ("swil", "zero", "sac")],
           "imitation/humanoid_authors-unit-weight_{swil,zero,sac}_utd1-60k-h64.json",

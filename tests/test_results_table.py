@@ -87,3 +87,9 @@ def test_the_readme_writer(tmp_path, capsys):
   assert "has no <!-- results-table:start -->" in capsys.readouterr().err
   with pytest.raises(SystemExit):
     rt.main([])
+
+
+def test_the_check_variant_is_common_s():
+  """The table names a check's variant unless it is the defaults' (common.CHECK_VARIANT)."""
+  from experiments import common
+  assert rt.CHECK_VARIANT == common.CHECK_VARIANT
