@@ -251,7 +251,8 @@ FACTORS = {
 VARIANTS = {
     "authors": {},
     "authors-nearest": FACTORS["nearest"],
-    # the defaults (the check's configuration, CHECK_VARIANT): unit atom weights
+    # the authors' pipeline with unit atom weights (the reward stored at collection, no
+    # spectral norm): the base of the one-factor variants below ("unit-<factor>")
     "authors-unit-weight": {"reward": {"atom_weight": "unit"}},
     "authors-unbounded-std-unit": {"disc": {"bounded": False},
                                    "reward": {"standardize": True, "atom_weight": "unit"}},
@@ -269,9 +270,10 @@ VARIANTS = {
                                                    "atom_weight": "unit", "absorbing": True}},
     "authors-transport-absorbing": {"reward": {"rule": "nearest", "atom_weight": "unit",
                                                "form": "transport", "absorbing": True}},
-    # The two single factors that lifted halfcheetah's SWIL most at its check's budget, at
-    # once: the reward recomputed per SAC batch (no stale rewards in the replay) and a
-    # spectrally normalized projection net (kept off the tanh's ends).
+    # The defaults (the check's configuration, CHECK_VARIANT; config.py's own defaults):
+    # unit atom weights and the two single factors that lifted halfcheetah's SWIL most at
+    # its check's budget, at once: the reward recomputed per SAC batch (no stale rewards in
+    # the replay) and a spectrally normalized projection net (kept off the tanh's ends).
     "authors-unit-weight-relabel-spectral-norm": {"reward": {"atom_weight": "unit",
                                                              "relabel": True},
                                                   "disc": {"spectral_norm": True}},
@@ -367,7 +369,7 @@ CHECK_UTD, CHECK_HIDDEN = 1.0, 64
 
 # The variant whose three-arm run is THE imitation check (unsuffixed JSON/PNG): the one
 # that came closest to passing in experiments/results/imitation_ablation.md.
-CHECK_VARIANT = "authors-unit-weight"
+CHECK_VARIANT = "authors-unit-weight-relabel-spectral-norm"
 
 
 def variant_config(env: str, variant: str, arm: str, a: argparse.Namespace):
@@ -392,14 +394,14 @@ def variant_config(env: str, variant: str, arm: str, a: argparse.Namespace):
   return config.with_reward_factor(cfg, arm_factor(arm))
 
 
-def check_config(env: str) -> config.TrainConfig:
-  """The check's SWIL config on `env` with imitation_check.py's defaults (MJX, the env's
-  ENV_STEPS, UTD 1, SAC nets 64 x 64, evaluations every 25k steps): what the profiling
-  scripts time."""
+def check_config(env: str, variant: str = CHECK_VARIANT) -> config.TrainConfig:
+  """The check's SWIL config on `env` (of `variant`, by default the check's) with
+  imitation_check.py's defaults (MJX, the env's ENV_STEPS, UTD 1, SAC nets 64 x 64,
+  evaluations every 25k steps): what the profiling scripts time."""
   a = argparse.Namespace(backend="mjx", steps=ENV_STEPS.get(env, DEFAULT_STEPS),
                          eval_every=25_000, seed=0, utd=CHECK_UTD, num_envs=None,
                          hidden=CHECK_HIDDEN)
-  return variant_config(env, CHECK_VARIANT, "swil", a)
+  return variant_config(env, variant, "swil", a)
 
 
 # ----------------------------------------------------------------------------- timing

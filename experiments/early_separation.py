@@ -18,9 +18,10 @@ swil_jax.rollout), and the committed demos (data/<env>), both as SWIL's features
     and the feature's correlation with the env reward;
   - the Fisher direction w = (C_rand + C_demo + 1e-3 I)^-1 (mu_demo - mu_rand) on features
     standardized by the random transitions' std: corr(w . x, r_env);
-  - SWIL's reward with the check's config (common.check_config: g a 128 x 128 tanh MLP, one
-    bounded slice, BCE, Adam 3e-4, batch 256; eq. (5) with unit atom weights and the right
-    neighbour rule, n = 256 atoms) after U of its updates on random vs demo batches, U in
+  - SWIL's reward with the check's config of --variant (common.check_config; the default
+    `authors-unit-weight`: g a 128 x 128 tanh MLP, one bounded slice, BCE, Adam 3e-4, batch
+    256, no spectral norm; eq. (5) with unit atom weights and the right neighbour rule,
+    n = 256 atoms) after U of its updates on random vs demo batches, U in
     --updates (SWIL makes one every `disc.update_every` = 100 env steps, so 200 updates is
     its state at 20k env steps): corr(g(x), r_env), the sign taken so that + means "more
     expert-like", and corr(reward, r_env) of the reward SAC would store; the same state read
@@ -41,6 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from swil_jax import config, demos as demos_lib, rollout
+from swil_jax.learners import offpolicy
 from swil_jax.rewards import projection, spaces
 
 if __package__:   # python -m experiments.<script>, or imported as experiments.<script>
@@ -73,27 +75,26 @@ def random_transitions(env_name: str, num_envs: int, steps: int, seed: int):
 
 
 def across_env_corr(x: np.ndarray, y: np.ndarray) -> float:
-  """Mean over steps of the Pearson correlation across envs of x [T, E] and y [T, E] (steps
-  where either is constant count as 0, as in learners/offpolicy.py)."""
-  xc, yc = x - x.mean(1, keepdims=True), y - y.mean(1, keepdims=True)
-  den = np.sqrt((xc ** 2).sum(1) * (yc ** 2).sum(1))
-  c = np.where(den > 1e-12, (xc * yc).sum(1) / np.maximum(den, 1e-12), 0.0)
-  return float(c.mean())
+  """Mean over steps of the training metric `reward_env_corr`'s correlation across the envs
+  of one step (offpolicy.across_env_corr) of x [T, E] and y [T, E]."""
+  return float(jnp.mean(jax.vmap(offpolicy.across_env_corr)(jnp.asarray(x), jnp.asarray(y))))
 
 
 def pooled_corr(x: np.ndarray, y: np.ndarray) -> float:
   return float(np.corrcoef(x.ravel(), y.ravel())[0, 1])
 
 
-def train_swil(env: str, ts, demo, updates: list[int], seed: int) -> dict[int, dict]:
-  """SWIL's own reward (rewards/swil.py, with the check's config: common.check_config)
+def train_swil(env: str, variant: str, ts, demo, updates: list[int], seed: int
+               ) -> dict[int, dict]:
+  """SWIL's own reward (rewards/swil.py, with the check's config of `variant`:
+  common.check_config)
   after each count in `updates` of its `update` (one projection-net step on a random
   replay batch of the random transitions ts [T, E] vs a demo batch, then fresh atoms from
   the updated net), read on every random transition: {u: {"g": [T*E] g's output, the sign
   taken so that + = expert-like, "reward": [T*E] the reward SAC would store}}."""
   from swil_jax.rewards import swil
   from swil_jax.types import Transition
-  cfg = common.check_config(env)
+  cfg = common.check_config(env, variant)
   flat = jax.tree.map(lambda v: jnp.asarray(v.reshape((-1,) + v.shape[2:])), ts)
   dm = Transition(observation=jnp.asarray(demo.observations),
                   action=jnp.asarray(demo.actions), reward=jnp.asarray(demo.rewards),
@@ -158,7 +159,7 @@ def env_record(env: str, a: argparse.Namespace) -> dict:
   cov = np.cov(zr.T) + np.cov(zd.T) + 1e-3 * np.eye(F)
   w = np.linalg.solve(cov, zd.mean(0) - zr.mean(0))
   fisher = (zr @ w).reshape(T, E)
-  g_out = train_swil(env, ts, demo, a.updates, a.seed)
+  g_out = train_swil(env, a.variant, ts, demo, a.updates, a.seed)
   vel = rollout.FORWARD_VELOCITY_OBS_INDEX[env]
   order = np.argsort(-np.abs(d))
   return {
@@ -199,6 +200,10 @@ def main() -> None:
   p.add_argument("--updates", default="10,50,200,1000",
                  help="projection-net update counts at which g is read")
   p.add_argument("--seed", type=int, default=0)
+  p.add_argument("--variant", default="authors-unit-weight", choices=tuple(common.VARIANTS),
+                 help="the SWIL configuration whose reward is read (experiments/common.py "
+                      "VARIANTS; the default: the authors' pipeline with unit atom weights, "
+                      "no spectral norm)")
   p.add_argument("--results", default=str(RESULTS))
   a = p.parse_args()
   a.updates = [int(u) for u in a.updates.split(",")]
@@ -220,9 +225,11 @@ def main() -> None:
   out = dict(common.provenance(), envs=recs, wall_seconds=time.time() - t0,
              config={"num_envs": a.num_envs, "steps": a.steps, "updates": a.updates,
                      "seed": a.seed, "space": "sa",
-                     "swil": "common.check_config(env): disc and reward of the check"},
+                     "variant": a.variant,
+                     "swil": "common.check_config(env, variant): its disc and reward"},
              command="python experiments/early_separation.py"
-             + ("" if a.envs == ",".join(ENVS) else f" --envs {a.envs}"))
+             + ("" if a.envs == ",".join(ENVS) else f" --envs {a.envs}")
+             + ("" if a.variant == "authors-unit-weight" else f" --variant {a.variant}"))
   path = Path(a.results) / "early_separation_cpu.json"
   path.write_text(json.dumps(out, indent=1))
   print(f"wrote {path} ({time.time() - t0:.0f} s)")

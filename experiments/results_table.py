@@ -29,7 +29,7 @@ README_COMMAND = "python experiments/results_table.py --readme README.md"
 LOCAL_OPTIONS = ("--work", "--results", "--out")
 # experiments/common.CHECK_VARIANT, the defaults' name in a check file (a check of any other
 # variant names it in its row); tests/test_results_table.py keeps the two equal
-CHECK_VARIANT = "authors-unit-weight"
+CHECK_VARIANT = "authors-unit-weight-relabel-spectral-norm"
 ARM_NAMES = {"swil": "SWIL", "zero": "zeroed", "flipped": "flipped", "sac": "SAC",
              "potential": "SWIL", "potential-zero": "zeroed", "potential-flipped": "flipped"}
 BASELINE_NAMES = {"airl": "AIRL", "bc": "BC", "dac": "DAC", "gail": "GAIL",
@@ -226,8 +226,6 @@ ROWS: list[Callable[[], list]] = [
     *[imitation_check(f"imitation_check_{env}_cpu.json")
       for env in ("hopper", "walker2d", "ant", "halfcheetah")],
     imitation_check("imitation_check_ant_gpu_authors-unit-weight_utd1-1000k-e16.json"),
-    imitation_check("imitation_check_walker2d_cpu_authors-unit-weight-relabel-spectral-norm"
-                    "_utd1-300k-h64.json"),
     imitation_check("imitation_check_halfcheetah_gpu_authors-unit-weight-relabel-spectral-norm"
                     "_utd1-220k-e16.json"),
     cells([f"imitation/humanoid_authors-unit-weight_{a}_utd1-60k-h64.json"

@@ -241,7 +241,9 @@ class DiscConfig:
                            "refreshes)", minimum=1)
   batch_size: int = _opt(256, "replay and expert samples per projection-net update",
                          minimum=1)
-  spectral_norm: bool = _opt(False, "spectral normalisation of every layer")
+  spectral_norm: bool = _opt(True, "spectral normalisation of every layer of SWIL's projection "
+                             "net (the default; the authors' code has none: presets 'authors', "
+                             "'probe' and 'max-sw' turn it off); the baselines set their own")
   gradient_penalty: float = _opt(0.0, "coefficient of (|grad g| - 1)^2 at interpolates "
                                  "(0: none)", minimum=0.0)
   # With `bounded` the BCE logits lie in [-1, 1], where the loss still has slope
@@ -285,10 +287,10 @@ class RewardConfig:
   atom_weight: str = _opt("unit", "weight of one atom in the reward: unit (per-slice term "
                           "(x-e)^2 - (a-e)^2) or 1/n (divided by n: the exact change of "
                           "SW2^2; the authors' default)", choices=ATOM_WEIGHTS)
-  relabel: bool = _opt(False, "true: SAC batches are relabelled with the current atoms at "
-                       "sample time; false (the default, the authors' code): the reward is "
-                       "computed once, when a transition is collected (with that moment's "
-                       "atoms), and stored in the replay buffer")
+  relabel: bool = _opt(True, "true (the default): SAC batches are relabelled with the current "
+                       "atoms at sample time; false (the authors' code, preset 'authors'): the "
+                       "reward is computed once, when a transition is collected (with that "
+                       "moment's atoms), and stored in the replay buffer")
   absorbing: bool = _opt(False, "DAC's absorbing states (swil_jax/rewards/spaces.py): a terminal "
                          "transition leads to an absorbing self-loop with its own SWIL reward "
                          "r_abs, whose discounted tail gamma / (1 - gamma) * r_abs is added "

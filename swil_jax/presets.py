@@ -22,7 +22,8 @@ from swil_jax.config import ConfigError, TrainConfig
 
 # The GPU sizes of the MuJoCo locomotion envs: with the defaults (1M steps, UTD 1, batch
 # 256, disc every 100 env steps, SxA; the SWIL settings of "authors" with unit atom
-# weights), 128 parallel envs on MJX.
+# weights, SAC batches relabelled with the current atoms and a spectrally normalized
+# projection net: docs/imitation_check.md), 128 parallel envs on MJX.
 ENV_PRESETS: dict[str, dict[str, Any]] = {
     name: {"num_envs": 128} for name in ("ant", "halfcheetah", "hopper", "humanoid", "walker2d")}
 # The same fields for an env without an entry in ENV_PRESETS (the small test and probe envs).
@@ -36,8 +37,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     # The SWIL authors' pipeline (docs/references.md; iov9000/leanrl at 0f6d888): BCE surrogate
     # with expert labelled 0, one bounded (tanh) projection, right-neighbour reward with
     # 1/n atom weights computed once at collection and stored, no reward standardization,
-    # alpha at the q lr, actor every 2nd SAC update, UTD 1.
-    "authors": {"disc": {"loss": "bce", "expert_label": 0, "bounded": True, "num_slices": 1},
+    # no spectral norm, alpha at the q lr, actor every 2nd SAC update, UTD 1.
+    "authors": {"disc": {"loss": "bce", "expert_label": 0, "bounded": True, "num_slices": 1,
+                         "spectral_norm": False},
                 "reward": {"rule": "right", "atom_weight": "1/n", "relabel": False,
                            "standardize": False},
                 "sac": {"alpha_lr": None, "policy_delay": 2}, "utd_ratio": 1.0},
@@ -47,7 +49,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     # (tests/test_learning_check.py) and of the ablation's max-sw rows; on hopper it
     # imitates less reliably than the defaults (experiments/results/imitation_ablation.md).
     "max-sw": {"disc": {"loss": "max_sw", "expert_label": 1, "bounded": False,
-                              "num_slices": 10},
+                              "num_slices": 10, "spectral_norm": False},
                      "reward": {"rule": "nearest", "relabel": True, "standardize": True},
                      "sac": {"alpha_lr": 3e-4, "policy_delay": 1}},
     # CPU-sized: finishes in minutes on 2 cores and shows learning.
@@ -68,7 +70,7 @@ PRESETS: dict[str, dict[str, Any]] = {
               "utd_ratio": 1.0,
               "sac": {"batch_size": 64, "alpha_lr": None, "policy_delay": 2},
               "disc": {"batch_size": 64, "loss": "bce", "expert_label": 0, "bounded": False,
-                       "num_slices": 1, "update_every": 4},
+                       "num_slices": 1, "update_every": 4, "spectral_norm": False},
               "reward": {"num_atoms": 64, "form": "potential", "space": "s",
                          "standardize": True, "atom_weight": "unit", "rule": "right",
                          "relabel": False}},

@@ -101,3 +101,21 @@ def test_an_envs_own_budget_names_its_unsuffixed_check_summary():
           == f"imitation_check_halfcheetah_cpu_{v}_utd1-300k-h64.json")
   assert (name("hopper", "unit-absorbing", "_utd1-300k-h64")
           == "imitation_check_hopper_cpu_unit-absorbing_utd1-300k-h64.json")
+
+
+def test_the_check_variant_is_the_defaults():
+  """The check's configuration (common.CHECK_VARIANT on the authors' preset at the check's
+  sizes) has config.py's own SWIL settings: disc, reward and SAC's update rules, so that
+  the check measures what `python -m swil_jax.train --env ENV` runs."""
+  import argparse
+  from experiments import common
+  from swil_jax import config
+  a = argparse.Namespace(backend="mjx", steps=300_000, eval_every=25_000, seed=0, utd=1.0,
+                         num_envs=None, hidden=None)
+  cfg = common.variant_config("hopper", common.CHECK_VARIANT, "swil", a)
+  defaults = config.TrainConfig()
+  assert cfg.disc == defaults.disc
+  assert cfg.reward == defaults.reward
+  for field in ("alpha_lr", "policy_delay", "policy_lr", "q_lr", "discount", "tau"):
+    assert getattr(cfg.sac, field) == getattr(defaults.sac, field), field
+  assert cfg.utd_ratio == defaults.utd_ratio

@@ -494,8 +494,13 @@ def test_bad_option_values_are_refused_before_compiling(over, message):
 
 def test_authors_preset_and_alpha_lr_none_from_json():
   cfg = config_lib.config_from_dict(presets.PRESETS["authors"])
-  assert (cfg.disc.loss, cfg.disc.expert_label, cfg.disc.bounded, cfg.disc.num_slices) == (
-      "bce", 0, True, 1)
+  assert (cfg.disc.loss, cfg.disc.expert_label, cfg.disc.bounded, cfg.disc.num_slices,
+          cfg.disc.spectral_norm) == ("bce", 0, True, 1, False)
+  # the defaults differ from the authors' code in these two (docs/imitation_check.md)
+  defaults = config_lib.TrainConfig()
+  assert (defaults.reward.relabel, defaults.disc.spectral_norm) == (True, True)
+  for name in ("probe", "max-sw"):   # presets that keep their own projection net
+    assert config_lib.config_from_dict(presets.PRESETS[name]).disc.spectral_norm is False
   assert (cfg.reward.rule, cfg.reward.atom_weight, cfg.reward.relabel,
           cfg.reward.standardize) == ("right", "1/n", False, False)
   assert cfg.sac.alpha_lr is None and cfg.sac.policy_delay == 2 and cfg.utd_ratio == 1.0
