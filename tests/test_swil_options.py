@@ -157,22 +157,27 @@ def test_label_smoothing_hand_computed():
 
 def test_label_smoothing_keeps_the_bounded_projection_off_its_bounds():
   """Two overlapping clouds, bounded head, the default learning rate, 1000 updates: plain
-  BCE drives g into the tanh's flat ends (measured: 91% of policy samples above 0.99,
-  where the reward stops varying with x); with eps = 0.6 the loss's minimum is at logit
-  log(1.4 / 0.6) = 0.85 and no sample gets past 0.99 (measured: mean 0.81)."""
+  BCE without spectral norm drives g into the tanh's flat ends (measured: 91% of policy
+  samples above 0.99, where the reward stops varying with x); with eps = 0.6 the loss's
+  minimum is at logit log(1.4 / 0.6) = 0.85 and no sample gets past 0.99 (measured: mean
+  0.81); spectral norm (the default) bounds g's slope, and far fewer get there (measured:
+  18%)."""
   xp = jax.random.normal(jax.random.key(1), (256, 4)) + 1.0
   xe = jax.random.normal(jax.random.key(2), (256, 4)) - 1.0
   out = {}
-  for eps in (0.0, 0.6):
+  for eps, sn in ((0.0, False), (0.6, False), (0.0, True)):
     cfg = DiscConfig(num_slices=1, loss="bce", expert_label=0, bounded=True,
-                     label_smoothing=eps)
+                     label_smoothing=eps, spectral_norm=sn)
     nets = projection.make_nets(cfg)
     body = lambda s, k: (projection.update(nets, s, xp, xe, k, cfg)[0], None)
     run = jax.jit(lambda s: jax.lax.scan(body, s, jax.random.split(jax.random.key(3), 1000))[0])
     state = run(projection.init(nets, jax.random.key(0), 4))
-    out[eps] = np.asarray(projection.apply(nets, state.variables, xp))
-  assert np.mean(out[0.0] > 0.99) > 0.8
-  assert np.max(np.abs(out[0.6])) < 0.99 and 0.75 < np.mean(out[0.6]) < np.log(1.4 / 0.6)
+    out[eps, sn] = np.asarray(projection.apply(nets, state.variables, xp))
+  assert np.mean(out[0.0, False] > 0.99) > 0.8
+  assert (np.max(np.abs(out[0.6, False])) < 0.99
+          and 0.75 < np.mean(out[0.6, False]) < np.log(1.4 / 0.6))
+  assert np.mean(out[0.0, True] > 0.99) < 0.3
+  assert DiscConfig().spectral_norm   # the default
 
 
 def test_authors_orientation_puts_policy_atoms_above_expert():
@@ -292,7 +297,9 @@ def make_transitions(key, b, term_every=0):
 
 # The projection net of these tests: the max-SW loss on 4 unbounded slices (as in the
 # max-sw preset, which has 10); the reward's options are each test's.
-_DISC = DiscConfig(num_slices=4, batch_size=32, loss="max_sw", expert_label=1, bounded=False)
+# (no spectral norm: the hand-computed values below read an unnormalized projection net)
+_DISC = DiscConfig(num_slices=4, batch_size=32, loss="max_sw", expert_label=1, bounded=False,
+                   spectral_norm=False)
 
 
 def _swil(**reward_kw):
@@ -376,7 +383,7 @@ def test_absorbing_state_is_learned_as_non_expert():
   (Unbounded head: with `bounded` the tanh saturates within tens of steps here and the
   absorbing loop lands ON the largest policy atoms, where its reward is 0.)"""
   cfg = TrainConfig(disc=DiscConfig(num_slices=1, batch_size=64, loss="bce", expert_label=0,
-                                    bounded=False, learning_rate=3e-3),
+                                    bounded=False, learning_rate=3e-3, spectral_norm=False),
                     reward=RewardConfig(num_atoms=64, standardize=False, absorbing=True,
                                         rule="right", atom_weight="1/n", relabel=True))
   imit = swil.make_swil(cfg, O, A)
