@@ -231,7 +231,7 @@ ROWS: list[Callable[[], list]] = [
     cells([f"imitation/humanoid_authors-unit-weight_{a}_utd1-60k-h64.json"
            for a in ("swil", "zero", "sac")],
           "imitation/humanoid_authors-unit-weight_{swil,zero,sac}_utd1-60k-h64.json",
-          "SWIL, zeroed and SAC in one program", "no bar (no flipped arm)"),
+          "SWIL (variant `authors-unit-weight`), zeroed and SAC in one program", "no bar (no flipped arm)"),
     *[baseline(f"imitation/hopper_baseline-{algo}_swil_utd1-300k-h64.json")
       for algo in ("dac", "gail-sn", "gail", "gail-ppo", "pwil", "bc", "airl")],
     baseline("imitation/ant_baseline-dac_swil_utd1-300k-h64.json"),
