@@ -120,11 +120,13 @@ def train_swil(env: str, variant: str, ts, demo, updates: list[int], seed: int
       cfg.reward, **change)), flat.observation.shape[-1], flat.action.shape[-1])
       for name, change in READ_AS.items()}
 
+  nets = projection.make_nets(cfg.disc)
+  feats = lambda t: swil.features(t, cfg.reward.space, cfg.reward.absorbing)
+
   @jax.jit
   def read(state):
-    feats = lambda t: swil.features(t, cfg.reward.space, cfg.reward.absorbing)
-    g = projection.apply(projection.make_nets(cfg.disc), state.disc.variables, feats(flat))
-    gd = projection.apply(projection.make_nets(cfg.disc), state.disc.variables, feats(dm))
+    g = projection.apply(nets, state.disc.variables, feats(flat))
+    gd = projection.apply(nets, state.disc.variables, feats(dm))
     sign = jnp.where(jnp.mean(gd) > jnp.mean(g), 1.0, -1.0)
     return sign * g[:, 0], imit.reward(state, flat, None), {
         name: o.reward(state, flat, None) for name, o in others.items()}

@@ -39,18 +39,20 @@ EARLY = ((0, 20_000), (20_000, 40_000))   # env-step windows of the early correl
 SMOOTH = 8                                # chunks in the plotted correlation's running mean
 
 
+def _mean(vals: list) -> float:
+  return sum(vals) / len(vals) if vals else float("nan")
+
+
 def last_quarter(rows: list[dict], key: str, seed: int) -> float:
   """Mean over the last quarter of the chunks of `key`'s seed `seed` (nan if not logged)."""
   tail = rows[int(len(rows) * 0.75):]
-  vals = [r[f"{key}_per_seed"][seed] for r in tail if f"{key}_per_seed" in r]
-  return sum(vals) / len(vals) if vals else float("nan")
+  return _mean([r[f"{key}_per_seed"][seed] for r in tail if f"{key}_per_seed" in r])
 
 
 def window_mean(rows: list[dict], key: str, seed: int, lo: int, hi: int) -> float:
   """Mean of `key`'s seed `seed` over the chunks with lo < env_steps <= hi (nan if none)."""
-  vals = [r[f"{key}_per_seed"][seed] for r in rows
-          if lo < r["env_steps"] <= hi and f"{key}_per_seed" in r]
-  return sum(vals) / len(vals) if vals else float("nan")
+  return _mean([r[f"{key}_per_seed"][seed] for r in rows
+                if lo < r["env_steps"] <= hi and f"{key}_per_seed" in r])
 
 
 def running_mean(xs: list, k: int) -> list:
