@@ -374,13 +374,15 @@ CHECK_VARIANT = "authors-unit-weight-relabel-spectral-norm"
 
 def variant_config(env: str, variant: str, arm: str, a: argparse.Namespace):
   """The config of one arm of a variant on `env` at the budget of imitation_check.py's
-  flags `a` (backend, steps, eval_every, seed, utd, num_envs, hidden; demos if given)."""
+  flags `a` (backend, steps, eval_every, seed, utd, num_envs, hidden; demos and buffer if
+  given)."""
   over = VARIANTS[variant]
   base = {"env": {"name": env, "backend": a.backend}, "total_steps": a.steps,
           "eval_every": a.eval_every, "checkpoint_every": 0, "num_demos": 1, "seed": a.seed}
   if getattr(a, "demos", None):
     base["demos"] = a.demos
-  budget = {k: v for k, v in (("utd_ratio", a.utd), ("num_envs", a.num_envs)) if v is not None}
+  budget = {k: v for k, v in (("utd_ratio", a.utd), ("num_envs", a.num_envs),
+                              ("buffer_size", getattr(a, "buffer", None))) if v is not None}
   if a.hidden is not None:   # SAC's policy and Q nets, [H, H]
     budget["sac"] = {"policy_hidden": [a.hidden] * 2, "q_hidden": [a.hidden] * 2}
   merged = presets.PRESETS["cpu"]

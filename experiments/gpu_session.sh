@@ -6,7 +6,7 @@
 #        one process per env; ALGOS, DEMOS, PRESET (fast), STEPS, CELL_S override
 #   bash experiments/gpu_session.sh imitation authors-potential-std,sac-env-reward
 #        experiments/imitation_check.py at a GPU budget (ENV, default hopper; NUM_ENVS, default 16;
-#        UTD, HIDDEN: SAC nets, default 256; STEPS, SEEDS, EVAL_EVERY),
+#        UTD, HIDDEN: SAC nets, default 256; STEPS, SEEDS, EVAL_EVERY; BUFFER: replay size),
 #        one process per variant, all at once, its arms in ONE program (--one-program:
 #        vmapped, the same seeds); ARMS (swil,zero,flipped); a variant named NAME:ARM+ARM
 #        runs only those arms (sac-env-reward:swil; a scaled arm: VARIANT:swil+zero+flipped+x1/256). Run dirs (metrics.jsonl) come back
@@ -76,7 +76,7 @@ case "$what" in
       v=${spec%%:*}; arms=${ARMS:-swil,zero,flipped}
       [[ $spec == *:* ]] && arms=${spec#*:}
       timeout -k 10 "${CELL_S:-540}" python3 experiments/imitation_check.py --env "${ENV:-hopper}" \
-        --variants "$v" --num-envs "${NUM_ENVS:-16}" --arms "${arms//+/,}" --one-program --utd "${UTD:-1}" --hidden "${HIDDEN:-256}" --steps "${STEPS:-300000}" \
+        --variants "$v" --num-envs "${NUM_ENVS:-16}" --arms "${arms//+/,}" --one-program --utd "${UTD:-1}" --hidden "${HIDDEN:-256}" --steps "${STEPS:-300000}" ${BUFFER:+--buffer "$BUFFER"} \
         --seeds "${SEEDS:-2}" --eval-every "${EVAL_EVERY:-25000}" --results /tmp/res \
         --work /tmp/runs > "/tmp/res/logs/$v.log" 2>&1 &
     done

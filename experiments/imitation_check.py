@@ -147,16 +147,19 @@ def run_arms_program(env: str, variant: str, arms: list[str], a: argparse.Namesp
 def budget_tag(a: argparse.Namespace) -> str:
   """'' for the cpu preset's budget (UTD 0.25, 256 x 256 nets, 150k steps); else
   e.g. '_utd1-300k-h64' (UTD, thousands of steps, -e<envs> and -h<hidden> if not the
-  cpu preset's 16 envs and 256 x 256 nets). `check_tag` is an env's own check budget."""
+  cpu preset's 16 envs and 256 x 256 nets, -b<thousands> if not its 100k replay).
+  `check_tag` is an env's own check budget."""
   utd = a.utd if a.utd is not None else CPU_PRESET_UTD
   hidden = a.hidden if a.hidden is not None else CPU_PRESET_HIDDEN
-  if (utd, a.num_envs, hidden, a.steps) == (CPU_PRESET_UTD, None, CPU_PRESET_HIDDEN,
-                                            CPU_PRESET_STEPS):
+  buffer = getattr(a, "buffer", None)
+  if (utd, a.num_envs, hidden, a.steps, buffer) == (CPU_PRESET_UTD, None, CPU_PRESET_HIDDEN,
+                                                    CPU_PRESET_STEPS, None):
     return ""
   envs = "" if a.num_envs is None else f"-e{a.num_envs}"
   nets = "" if hidden == CPU_PRESET_HIDDEN else f"-h{hidden}"
+  replay = "" if buffer is None else f"-b{buffer // 1000}k"
   demos = f"-d{Path(a.demos).name}" if getattr(a, "demos", None) else ""
-  return f"_utd{utd:g}-{a.steps // 1000}k{envs}{nets}{demos}"
+  return f"_utd{utd:g}-{a.steps // 1000}k{envs}{nets}{replay}{demos}"
 
 
 def arm_slug(arm: str) -> str:
@@ -522,6 +525,9 @@ def main() -> None:
   p.add_argument("--hidden", type=int, default=common.CHECK_HIDDEN,
                  help="SAC's policy and Q nets [H, H] (the check: 64; the config's 256 "
                       "untagged); tags the cells (-hH)")
+  p.add_argument("--buffer", type=int, default=None,
+                 help="replay capacity in transitions (default: the cpu preset's 100k; "
+                      "standard SAC's is 1M); tags the cells (-b<thousands>k)")
   p.add_argument("--eval-every", type=int, default=25_000)
   p.add_argument("--results", default="experiments/results")
   p.add_argument("--work", default="runs/imitation")
@@ -551,6 +557,8 @@ def main() -> None:
   for v in variants:
     if v not in common.VARIANTS:
       p.error(f"unknown variant {v!r}; valid: {', '.join(common.VARIANTS)}")
+  if a.buffer is not None and a.buffer < 1:
+    p.error(f"--buffer must be >= 1 transition, got {a.buffer}")
   arms = a.arms.split(",")
   for arm in arms:
     try:
