@@ -147,19 +147,22 @@ def run_arms_program(env: str, variant: str, arms: list[str], a: argparse.Namesp
 def budget_tag(a: argparse.Namespace) -> str:
   """'' for the cpu preset's budget (UTD 0.25, 256 x 256 nets, 150k steps); else
   e.g. '_utd1-300k-h64' (UTD, thousands of steps, -e<envs> and -h<hidden> if not the
-  cpu preset's 16 envs and 256 x 256 nets, -b<thousands> if not its 100k replay).
+  cpu preset's 16 envs and 256 x 256 nets, -b<thousands> if not its 100k replay, -s<seed>
+  if the base seed is not 0: another set of seeds).
   `check_tag` is an env's own check budget."""
   utd = a.utd if a.utd is not None else CPU_PRESET_UTD
   hidden = a.hidden if a.hidden is not None else CPU_PRESET_HIDDEN
   buffer = getattr(a, "buffer", None)
-  if (utd, a.num_envs, hidden, a.steps, buffer) == (CPU_PRESET_UTD, None, CPU_PRESET_HIDDEN,
-                                                    CPU_PRESET_STEPS, None):
+  seed = getattr(a, "seed", 0)
+  if (utd, a.num_envs, hidden, a.steps, buffer, seed) == (
+      CPU_PRESET_UTD, None, CPU_PRESET_HIDDEN, CPU_PRESET_STEPS, None, 0):
     return ""
   envs = "" if a.num_envs is None else f"-e{a.num_envs}"
   nets = "" if hidden == CPU_PRESET_HIDDEN else f"-h{hidden}"
   replay = "" if buffer is None else f"-b{buffer // 1000}k"
   demos = f"-d{Path(a.demos).name}" if getattr(a, "demos", None) else ""
-  return f"_utd{utd:g}-{a.steps // 1000}k{envs}{nets}{replay}{demos}"
+  seeds = "" if seed == 0 else f"-s{seed}"
+  return f"_utd{utd:g}-{a.steps // 1000}k{envs}{nets}{replay}{demos}{seeds}"
 
 
 def arm_slug(arm: str) -> str:
@@ -514,7 +517,9 @@ def main() -> None:
                  help="swil, its controls zero and flipped, the reference sac (SAC on the "
                       "env reward), scaled arms x<a>[/<b>]; all in one program")
   p.add_argument("--seeds", type=int, default=2)
-  p.add_argument("--seed", type=int, default=0)
+  p.add_argument("--seed", type=int, default=0,
+                 help="the first seed: the runs are seeds seed .. seed + seeds - 1; a base "
+                      "other than 0 tags the cells (-s<seed>)")
   p.add_argument("--steps", type=int, default=None,
                  help="env steps per seed (default: common.ENV_STEPS[env], else 300k)")
   p.add_argument("--utd", type=float, default=common.CHECK_UTD,
