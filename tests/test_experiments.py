@@ -103,6 +103,30 @@ def test_an_envs_own_budget_names_its_unsuffixed_check_summary():
           == "imitation_check_hopper_cpu_unit-absorbing_utd1-300k-h64.json")
 
 
+def test_a_checks_replay_and_seeds_tag_its_files_and_reach_its_config():
+  """--buffer sets the runs' replay capacity and --seed their first seed; either, when not
+  the default (the cpu preset's 100k, seed 0), tags the cells, so that a check with a 1M
+  replay or another set of seeds never overwrites the env's own check."""
+  import argparse
+  from experiments import common, imitation_check as ic
+  a = argparse.Namespace(backend="mjx", steps=1_000_000, eval_every=100_000, seed=0, utd=1.0,
+                         num_envs=16, hidden=256, buffer=None)
+  assert ic.budget_tag(a) == "_utd1-1000k-e16"
+  assert common.variant_config("ant", common.CHECK_VARIANT, "sac", a).buffer_size == 100_000
+  a.buffer = 1_000_000
+  assert ic.budget_tag(a) == "_utd1-1000k-e16-b1000k"
+  cfg = common.variant_config("ant", common.CHECK_VARIANT, "sac", a)
+  assert (cfg.buffer_size, cfg.num_envs, cfg.sac.q_hidden) == (1_000_000, 16, (256, 256))
+  h = argparse.Namespace(steps=300_000, seed=2, utd=1.0, num_envs=None, hidden=64)
+  assert ic.budget_tag(h) == "_utd1-300k-h64-s2"
+  assert common.variant_config("hopper", common.CHECK_VARIANT, "swil",
+                               argparse.Namespace(backend="mjx", eval_every=25_000,
+                                                  **vars(h))).seed == 2
+  assert (ic.summary_path(Path("r"), "hopper", "cpu", common.CHECK_VARIANT,
+                          ic.budget_tag(h)).name
+          == f"imitation_check_hopper_cpu_{common.CHECK_VARIANT}_utd1-300k-h64-s2.json")
+
+
 def test_the_check_variant_is_the_defaults():
   """The check's configuration (common.CHECK_VARIANT on the authors' preset at the check's
   sizes) has config.py's own SWIL settings: disc, reward and SAC's update rules, so that
@@ -119,3 +143,10 @@ def test_the_check_variant_is_the_defaults():
   for field in ("alpha_lr", "policy_delay", "policy_lr", "q_lr", "discount", "tau"):
     assert getattr(cfg.sac, field) == getattr(defaults.sac, field), field
   assert cfg.utd_ratio == defaults.utd_ratio
+
+
+def test_a_replay_below_one_transition_is_refused_by_name():
+  r = subprocess.run([sys.executable, "experiments/imitation_check.py", "--env", "hopper",
+                      "--buffer", "0"], capture_output=True, text=True, cwd=ROOT)
+  assert r.returncode == 2
+  assert "--buffer must be >= 1 transition, got 0" in r.stderr
