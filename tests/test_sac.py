@@ -401,3 +401,34 @@ def test_prefill_actions_uniform_or_the_initial_policys(prefill_actions):
   else:
     assert 0.1 < np.std(actions) < 0.35
     assert np.mean(np.abs(actions) > 0.9) < 0.01   # a uniform prefill puts 10% there
+
+
+def test_fresh_nets_start_at_braxs_weight_scale():
+  """Our SAC's Dense kernels (flax's lecun_normal: a truncated normal) and Brax's SAC's
+  (lecun_uniform) differ in shape only: layer by layer, at ant's sizes (27 obs, 8 actions,
+  256 x 256), both have variance 1 / fan_in (to 10%) and zero biases, so a fresh actor and
+  critic of ours start at the scale of Brax's."""
+  from brax.training.agents.sac import networks as brax_sac
+  o, a = 27, 8
+  nets = sac.make_networks(o, a, SACConfig(policy_hidden=(256, 256), q_hidden=(256, 256)))
+  ours = sac.init(nets, jax.random.key(0), SACConfig())
+  theirs = brax_sac.make_sac_networks(o, a, hidden_layer_sizes=(256, 256))
+  brax_policy = theirs.policy_network.init(jax.random.PRNGKey(0))
+  brax_q = theirs.q_network.init(jax.random.PRNGKey(1))
+
+  def layers(tree):   # [(kernel, bias)] in layer order, every MLP of the tree
+    flat = jax.tree_util.tree_flatten_with_path(tree)[0]
+    named = {jax.tree_util.keystr(p): np.asarray(x) for p, x in flat}
+    kernels = sorted(k for k in named if k.endswith("['kernel']"))
+    return [(named[k], named[k.replace("['kernel']", "['bias']")]) for k in kernels]
+
+  for mine, brax in ((ours.policy_params, brax_policy), (ours.q_params, brax_q)):
+    pairs = list(zip(layers(mine), layers(brax), strict=True))
+    assert len(pairs) == (3 if mine is ours.policy_params else 6)
+    for (k, b), (bk, bb) in pairs:
+      assert k.shape == bk.shape
+      expected = 1.0 / k.shape[0]
+      if k.size >= 1000:   # the 1-wide Q heads have too few weights for a variance
+        np.testing.assert_allclose(k.var(), expected, rtol=0.1)
+        np.testing.assert_allclose(bk.var(), expected, rtol=0.1)
+      assert not b.any() and not bb.any()
