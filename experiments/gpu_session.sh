@@ -6,11 +6,13 @@
 #        one process per env; ALGOS, DEMOS, PRESET (fast), STEPS, CELL_S override
 #   bash experiments/gpu_session.sh imitation authors-potential-std,sac-env-reward
 #        experiments/imitation_check.py at a GPU budget (ENV, default hopper; NUM_ENVS, default 16;
-#        UTD, HIDDEN: SAC nets, default 256; STEPS, SEEDS, EVAL_EVERY; BUFFER: replay size),
+#        UTD, HIDDEN: SAC nets, default 256; STEPS, SEEDS, SEED: the first, EVAL_EVERY;
+#        BUFFER: replay size),
 #        one process per variant, all at once, its arms in ONE program (--one-program:
 #        vmapped, the same seeds); ARMS (swil,zero,flipped); a variant named NAME:ARM+ARM
 #        runs only those arms (sac-env-reward:swil; a scaled arm: VARIANT:swil+zero+flipped+x1/256). Run dirs (metrics.jsonl) come back
-#        even when CELL_S cuts a run.
+#        even when CELL_S cuts a run, with the final policies (policy/) of the runs that ended:
+#        `imitation_check.py --render-only --work DIR/runs` makes their behaviour figure.
 #   bash experiments/gpu_session.sh sac halfcheetah,ant
 #        experiments/bench_sac_vs_brax.py: per env, ours (defaults and VARIANTS, default
 #        policy-delay-1; 2 seeds in one program) and Brax's SAC (seeds 0 and 1), one process
@@ -76,14 +78,14 @@ case "$what" in
       v=${spec%%:*}; arms=${ARMS:-swil,zero,flipped}
       [[ $spec == *:* ]] && arms=${spec#*:}
       timeout -k 10 "${CELL_S:-540}" python3 experiments/imitation_check.py --env "${ENV:-hopper}" \
-        --variants "$v" --num-envs "${NUM_ENVS:-16}" --arms "${arms//+/,}" --one-program --utd "${UTD:-1}" --hidden "${HIDDEN:-256}" --steps "${STEPS:-300000}" ${BUFFER:+--buffer "$BUFFER"} \
+        --variants "$v" --num-envs "${NUM_ENVS:-16}" --arms "${arms//+/,}" --one-program --utd "${UTD:-1}" --hidden "${HIDDEN:-256}" --steps "${STEPS:-300000}" ${BUFFER:+--buffer "$BUFFER"} ${SEED:+--seed "$SEED"} \
         --seeds "${SEEDS:-2}" --eval-every "${EVAL_EVERY:-25000}" --results /tmp/res \
         --work /tmp/runs > "/tmp/res/logs/$v.log" 2>&1 &
     done
     wait
     tail -n 4 /tmp/res/logs/*.log
     (cd /tmp && tar czf "$OUT/imitation.tgz" res \
-      $(cd /tmp && find runs -maxdepth 2 -name '*.json*' -o -maxdepth 2 -name 'events*')) ;;
+      $(cd /tmp && find runs -maxdepth 2 \( -name '*.json*' -o -name 'events*' -o -name policy \))) ;;
   sac)
     export XLA_PYTHON_CLIENT_PREALLOCATE=false
     R=/tmp/res/sac; mkdir -p "$R"
