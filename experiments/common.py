@@ -56,19 +56,30 @@ IMITATION_ALGOS = ("swil", *(a for a in config.ALGORITHMS if a not in ("swil", "
 BASELINES = IMITATION_ALGOS[1:]
 
 
-def git_commit() -> Optional[str]:
+def _git(*args: str) -> Optional[str]:
   try:
-    return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                          cwd=Path(__file__).resolve().parent, timeout=10).stdout.strip() or None
+    return subprocess.run(["git", *args], capture_output=True, text=True, timeout=10,
+                          cwd=Path(__file__).resolve().parent).stdout
   except (OSError, subprocess.SubprocessError):
     return None
 
 
+def git_commit() -> Optional[str]:
+  """The commit of the code that runs: $SWIL_COMMIT when set (a copy of the tree whose .git
+  is not the tree's own, e.g. a device that keeps an older .git: gpu_session.sh's caller
+  passes the commit it carried), else `git rev-parse HEAD`."""
+  return os.environ.get("SWIL_COMMIT") or (_git("rev-parse", "HEAD") or "").strip() or None
+
+
 def provenance() -> dict:
-  """Where a result comes from: device, platform, Python and jax versions, commit, command."""
+  """Where a result comes from: device, platform, Python and jax versions, commit (and
+  whether the tracked files equal it: git's view, false on a tree newer than its .git),
+  command."""
+  status = _git("status", "--porcelain", "--untracked-files=no")
   return {"device": jax.devices()[0].device_kind, "platform": jax.devices()[0].platform,
           "versions": {"python": platform.python_version(), "jax": jax.__version__},
-          "commit": git_commit(), "command": " ".join(sys.argv)}
+          "commit": git_commit(), "tree_clean": None if status is None else not status.strip(),
+          "command": " ".join(sys.argv)}
 
 
 def base_config(env: str, *, preset: Optional[str] = None, **overrides: Any) -> TrainConfig:

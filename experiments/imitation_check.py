@@ -277,6 +277,9 @@ def write_summary(results_root: Path, cells: Path, env: str, variant: str,
       "utd_ratio": first["config"]["utd_ratio"], "num_envs": first["config"]["num_envs"],
       "expert_return": first["expert_return"], "config": first["config"],
       "commits": sorted({r["commit"] for r in recs.values() if r["commit"]}),
+      # a cell's own word on where its commit came from (common.git_commit), kept
+      **({"commit_notes": notes} if (notes := sorted({r["commit_note"] for r in recs.values()
+                                                       if r.get("commit_note")})) else {}),
       "wall_seconds_total": sum(r["wall_seconds"] for r in recs.values()),
       "arms": arms,
       "criteria": {"swil_mean_at_least": PASS_SWIL, "controls_at_most": PASS_CONTROL},
@@ -331,6 +334,11 @@ def _last_evals_mean(arm: dict, k: int) -> Optional[float]:
   return float(np.mean([row[-k:] for row in per]))
 
 
+def seeds_text(n: int, first: int) -> str:
+  """'2 seeds', or '2 seeds (2-3)' for a set that does not start at seed 0."""
+  return f"{n} seeds" if not first else f"{n} seeds ({first}-{first + n - 1})"
+
+
 def render_check_table(results_root: Path) -> str:
   """experiments/results/imitation_table.md + .json: one row per check summary that has
   the SAC reference arm (imitation_check_<env>_<platform>*.json): SWIL per seed, mean,
@@ -367,7 +375,8 @@ def render_check_table(results_root: Path) -> str:
         "velocity_ratio": {arm: ratio(arm, "velocity_ratio_per_seed") for arm in arms},
         "budget": {"env_steps": s["env_steps"], "num_envs": s["num_envs"],
                    "utd_ratio": s["utd_ratio"], "sac_nets": cfg["sac"]["q_hidden"],
-                   "seeds": s["seeds"], "backend": cfg["env"]["backend"]},
+                   "seeds": s["seeds"], "first_seed": cfg["seed"],
+                   "replay": cfg["buffer_size"], "backend": cfg["env"]["backend"]},
         "device": s["device"], "wall_seconds": s["wall_seconds_total"],
         "commits": s["commits"], "command": s["command"],
     }
@@ -385,7 +394,8 @@ def render_check_table(results_root: Path) -> str:
         f"{'yes' if ref['passed'] else 'no'} | {_pct(lr.get('swil'))} / {_pct(vr.get('swil'))} | "
         f"{_pct(lr.get('zero'))} / {_pct(vr.get('zero'))} | {_pct(lr.get('sac'))} / "
         f"{_pct(vr.get('sac'))} | {b['env_steps'] // 1000}k, {b['num_envs']} envs, UTD "
-        f"{b['utd_ratio']:g}, {'x'.join(map(str, b['sac_nets']))}, {b['seeds']} seeds | "
+        f"{b['utd_ratio']:g}, {'x'.join(map(str, b['sac_nets']))}, replay "
+        f"{b['replay'] // 1000}k, {seeds_text(b['seeds'], b['first_seed'])} | "
         f"{row['device']} | {row['wall_seconds']:.0f} | {', '.join(c[:7] for c in row['commits'])} |")
   base_rows = []
   for path in sorted((results_root / "imitation").glob("*_baseline-*_swil_*.json")):

@@ -114,15 +114,18 @@ def probe_check(rel: str, run: str) -> Callable[[], list]:
 
 
 def budget_text(d: dict) -> str:
-  """A run's budget from its recorded config: seeds, env steps, envs, and the learner's
-  update ratio and nets (SAC's; PPO's policy and value nets for a PPO learner)."""
+  """A run's budget from its recorded config: seeds (which, when not from 0), env steps,
+  envs, the learner's update ratio and nets (SAC's; PPO's policy and value nets for a PPO
+  learner) and the replay capacity."""
   cfg = d["config"]
   nets = lambda widths: "x".join(map(str, widths))
   learner = (f"PPO, policy {nets(cfg['sac']['policy_hidden'])}, value "
              f"{nets(cfg['ppo']['value_hidden'])}" if cfg["algo"] == "gail-ppo" else
              f"UTD {cfg['utd_ratio']:g}, SAC nets {nets(cfg['sac']['q_hidden'])}")
-  return (f"{d['seeds']} seeds, {round(d['env_steps'], -3) // 1000}k env steps, "
-          f"{cfg['num_envs']} envs, {learner}")
+  seeds = (f"{d['seeds']} seeds" if not cfg.get("seed") else
+           f"{d['seeds']} seeds ({cfg['seed']}-{cfg['seed'] + d['seeds'] - 1})")
+  return (f"{seeds}, {round(d['env_steps'], -3) // 1000}k env steps, "
+          f"{cfg['num_envs']} envs, {learner}, replay {cfg['buffer_size'] // 1000}k")
 
 
 def check_bars(d: dict) -> str:
@@ -225,7 +228,9 @@ ROWS: list[Callable[[], list]] = [
                 "fourth arm)"),
     *[imitation_check(f"imitation_check_{env}_cpu.json")
       for env in ("hopper", "walker2d", "ant", "halfcheetah")],
-    imitation_check("imitation_check_ant_gpu_authors-unit-weight_utd1-1000k-e16.json"),
+    imitation_check(f"imitation_check_hopper_cpu_{CHECK_VARIANT}_utd1-300k-h64-s2.json"),
+    imitation_check(f"imitation_check_ant_gpu_{CHECK_VARIANT}_utd1-1000k-e16-b1000k.json"),
+    imitation_check(f"imitation_check_ant_gpu_{CHECK_VARIANT}_utd1-1000k-e16-b1000k-s3.json"),
     imitation_check("imitation_check_halfcheetah_gpu_authors-unit-weight-relabel-spectral-norm"
                     "_utd1-220k-e16.json"),
     cells([f"imitation/humanoid_authors-unit-weight_{a}_utd1-60k-h64.json"

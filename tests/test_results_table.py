@@ -49,11 +49,17 @@ def test_the_table_follows_the_result_files(tmp_path, monkeypatch):
       assert cells[4].startswith("`python ") and cells[5], row
       assert commits and all(len(c) == 7 and int(c, 16) >= 0 for c in commits), row
   assert ("| hopper | the imitation check, 4 arms in 2 programs of the same seeds: 2 seeds, 300k "
-          "env steps, 16 envs, UTD 1, SAC nets 64x64 | SWIL 0.66 / 1.07, zeroed 0.00 / 0.02, "
+          "env steps, 16 envs, UTD 1, SAC nets 64x64, replay 100k | SWIL 0.66 / 1.07, zeroed "
+          "0.00 / 0.02, "
           "flipped 0.00 / 0.00, SAC 0.53 / 0.11 | check passes, vs SAC passes | "
           "`python experiments/imitation_check.py --env hopper --variants "
           "authors-unit-weight-relabel-spectral-norm --arms swil,zero --one-program "
           "--cpu-devices 2` | CPU | 343f53d, 78df7ce |") in table
+  # another set of seeds and another replay are named in the row
+  assert ("| hopper | the imitation check, 4 arms in one program: 2 seeds (2-3), 300k env steps, "
+          "16 envs, UTD 1, SAC nets 64x64, replay 100k | SWIL 0.81 / 0.81,") in table
+  assert ("3 seeds (3-5), 1002k env steps, 16 envs, UTD 1, SAC nets 256x256, replay 1000k | "
+          "SWIL 0.58 / 0.44 / 0.41,") in table
 
   results = tmp_path / "results"
   shutil.copytree(rt.RESULTS, results, ignore=shutil.ignore_patterns("runs", "*.png"))
