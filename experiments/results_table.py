@@ -122,10 +122,13 @@ def budget_text(d: dict) -> str:
   learner = (f"PPO, policy {nets(cfg['sac']['policy_hidden'])}, value "
              f"{nets(cfg['ppo']['value_hidden'])}" if cfg["algo"] == "gail-ppo" else
              f"UTD {cfg['utd_ratio']:g}, SAC nets {nets(cfg['sac']['q_hidden'])}")
+  # the replay of an off-policy learner (PPO keeps none; BC trains on the demos alone)
+  replay = ("" if cfg["algo"] in ("gail-ppo", "bc") else
+            f", replay {cfg['buffer_size'] // 1000}k")
   seeds = (f"{d['seeds']} seeds" if not cfg.get("seed") else
            f"{d['seeds']} seeds ({cfg['seed']}-{cfg['seed'] + d['seeds'] - 1})")
   return (f"{seeds}, {round(d['env_steps'], -3) // 1000}k env steps, "
-          f"{cfg['num_envs']} envs, {learner}, replay {cfg['buffer_size'] // 1000}k")
+          f"{cfg['num_envs']} envs, {learner}{replay}")
 
 
 def check_bars(d: dict) -> str:
