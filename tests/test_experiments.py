@@ -150,3 +150,21 @@ def test_a_replay_below_one_transition_is_refused_by_name():
                       "--buffer", "0"], capture_output=True, text=True, cwd=ROOT)
   assert r.returncode == 2
   assert "--buffer must be >= 1 transition, got 0" in r.stderr
+
+
+def test_provenance_takes_the_carried_commit_and_says_whether_the_tree_is_clean(monkeypatch):
+  """A device's copy of .git can be older than the tree it runs: $SWIL_COMMIT names the tree's
+  commit; without it the commit is git's HEAD. `tree_clean` is git's word on the tracked
+  files (a bool here, in a checkout)."""
+  import subprocess
+  from experiments import common
+  head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                        cwd=ROOT).stdout.strip()
+  if not head:
+    import pytest
+    pytest.skip("not a git checkout")
+  monkeypatch.delenv("SWIL_COMMIT", raising=False)
+  p = common.provenance()
+  assert p["commit"] == head and isinstance(p["tree_clean"], bool)
+  monkeypatch.setenv("SWIL_COMMIT", "b555e4f2a78a558ec0955ad7ff563cba2f66c3b7")
+  assert common.provenance()["commit"] == "b555e4f2a78a558ec0955ad7ff563cba2f66c3b7"
