@@ -234,6 +234,7 @@ ROWS: list[Callable[[], list]] = [
     imitation_check(f"imitation_check_hopper_cpu_{CHECK_VARIANT}_utd1-300k-h64-s2.json"),
     imitation_check(f"imitation_check_hopper_cpu_{CHECK_VARIANT}_utd1-300k-h64-b1000k.json"),
     imitation_check(f"imitation_check_walker2d_cpu_{CHECK_VARIANT}_utd1-300k-h64-s2.json"),
+    imitation_check(f"imitation_check_walker2d_cpu_{CHECK_VARIANT}_utd1-300k-h64-b1000k.json"),
     imitation_check(f"imitation_check_ant_gpu_{CHECK_VARIANT}_utd1-1000k-e16-b1000k.json"),
     imitation_check(f"imitation_check_ant_gpu_{CHECK_VARIANT}_utd1-1000k-e16-b1000k-s3.json"),
     imitation_check("imitation_check_halfcheetah_gpu_authors-unit-weight-relabel-spectral-norm"
