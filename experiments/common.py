@@ -288,6 +288,24 @@ VARIANTS = {
     "authors-unit-weight-relabel-spectral-norm": {"reward": {"atom_weight": "unit",
                                                              "relabel": True},
                                                   "disc": {"spectral_norm": True}},
+    # The defaults with a projection that cannot saturate: where the replay and the demos
+    # separate completely (humanoid: 244-dim observations, disc_sw2 3.9 of 4 on the bounded
+    # slice), a bounded BCE slice puts every policy sample at one end and eq. (5) stops
+    # varying with x. Here g's inputs are standardized by the demos' statistics, its slice is
+    # an unbounded, spectrally normalized (1-Lipschitz) logit measured in units of its pooled
+    # atom std, and the reward is eq. (5) ("-std-nf") or the Kantorovich potential
+    # ("potential-"), which is >= 0 on the policy's support and grows toward the demos.
+    "defaults-unbounded-std-nf": config.merge(
+        {"reward": {"atom_weight": "unit", "relabel": True}, "disc": {"spectral_norm": True}},
+        {"disc": {"bounded": False}, "reward": {"standardize": True, "normalize_features": True}}),
+    "defaults-potential-std-nf": config.merge(
+        {"reward": {"atom_weight": "unit", "relabel": True}, "disc": {"spectral_norm": True}},
+        {"disc": {"bounded": False}, "reward": {"form": "potential", "standardize": True,
+                                                "normalize_features": True}}),
+    # the potential on the defaults' bounded slice, inputs standardized
+    "defaults-potential-nf": config.merge(
+        {"reward": {"atom_weight": "unit", "relabel": True}, "disc": {"spectral_norm": True}},
+        {"reward": {"form": "potential", "normalize_features": True}}),
     # The Kantorovich-potential reward (rewards/sliced_wasserstein.py: kantorovich_potential)
     # on standardized, unbounded slices, unit weights (the potential is already per
     # probability measure).

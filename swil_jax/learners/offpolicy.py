@@ -182,7 +182,8 @@ def make_train(cfg: TrainConfig, env: Any, eval_env: Any, imit: ImitationReward,
                                     axis_name=shard.reduce_axis, actor_step=actor_step)
       r = shard.gather(batch.reward)
       m = dict(m, reward_mean=jnp.mean(r), reward_std=jnp.std(r),
-               reward_min=jnp.min(r), reward_max=jnp.max(r))
+               reward_min=jnp.min(r), reward_max=jnp.max(r),
+               reward_pos_frac=jnp.mean((r > 0).astype(jnp.float32)))
       return sac_state, m
 
     def group(sac_state, ks):   # ks [delay]: one actor update, then critic-only ones
@@ -207,7 +208,14 @@ def make_train(cfg: TrainConfig, env: Any, eval_env: Any, imit: ImitationReward,
       k_p, k_e, k_u = jax.random.split(k, 3)
       policy = shard.gather(replay_lib.sample(state.replay, shard.key(k_p), update_local))
       demo = demos_lib.sample_expert(expert, k_e, imit.update_batch_size)
-      return imit.update(imit_state, policy, demo, k_u, ctx)
+      imit_state, m = imit.update(imit_state, policy, demo, k_u, ctx)
+      if imit.relabel:
+        # What the updated reward ranks, as SAC's relabelled batches see it (arm factors
+        # included): the demos' own transitions against the replay's; a reward that points
+        # to the demos scores them higher.
+        m = dict(m, reward_demo_mean=jnp.mean(imit.reward(imit_state, demo, ctx)),
+                 reward_replay_mean=jnp.mean(imit.reward(imit_state, policy, ctx)))
+      return imit_state, m
     imit_state, ms = jax.lax.scan(imitation_step, state.imitation,
                                   jax.random.split(key, sizes.disc_updates_per_period))
     return state.replace(imitation=imit_state), _mean_metrics(ms)
