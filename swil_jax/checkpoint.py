@@ -30,6 +30,18 @@ Safety, as measured with orbax-checkpoint 0.12.13 on a local filesystem:
   checkpoint is skipped with a warning in favour of the previous one, and the
   unreadable newer ones are moved to `<directory>_corrupt/` (kept for inspection,
   and out of the way: orbax refuses to save a step that already exists).
+- Asynchronous saves (`Checkpointer.save_async`): the state is copied to host memory
+  before `save_async` returns (on a CPU, where `jax.device_get` may return a view of the
+  device buffer, into a fresh array), so the chunk that runs next may take the device
+  buffers (buffer donation) or change them without reaching the copy; one background
+  thread then computes the CRCs and runs the same orbax save as `save`. That save is
+  orbax's synchronous one run in that thread rather than orbax's own asynchronous mode,
+  because the checksums of every array go into the step's JSON, which orbax writes in the
+  same atomic step directory: in orbax's mode they would be computed in the caller's
+  thread. One save is in flight at a time: `save_async`, `save`, `steps`, the restores and
+  `close` first wait for it (`wait`), which also re-raises its error (DiskFull included).
+  An interrupted background save is the interrupted write above: the step never appears
+  and the previous steps stay restorable.
 - Retention: the last `keep` steps (orbax `max_to_keep`); older ones are deleted
   after each save, so `keep + 1` exist while one is written.
 - A full disk (measured on a size-limited tmpfs: tensorstore raises ValueError
@@ -38,6 +50,7 @@ Safety, as measured with orbax-checkpoint 0.12.13 on a local filesystem:
   previous steps are untouched, and raises `DiskFull` naming the directory, the
   size of a checkpoint (`state_bytes`) and the free space.
 """
+import concurrent.futures
 import errno
 import glob
 import os
@@ -140,8 +153,15 @@ def _spec(x: Any) -> list:
 
 def _to_saveable(tree: Any) -> tuple[dict[str, np.ndarray], dict[str, str], dict[str, list]]:
   """Flat {name: host array} of the leaves with data, {name: key impl} for PRNG key
-  leaves, and {name: [dtype, shape]} of the zero-size leaves (kept out of the arrays)."""
-  arrays, impls, empty = {}, {}, {}
+  leaves, and {name: [dtype, shape]} of the zero-size leaves (kept out of the arrays).
+
+  The host arrays are copies that nothing else holds: one `jax.device_get` of all leaves
+  (the transfers run together), and on a CPU device, whose `device_get` may return a
+  read-only view of the device buffer itself, a copy of that view. So an asynchronous save
+  of them stays the state as it was when this returned, whatever later happens to the
+  device buffers (a donating chunk reuses them).
+  """
+  impls, empty, named, leaves = {}, {}, [], []
   for i, x in enumerate(jax.tree.leaves(tree)):
     if is_key(x):
       impls[_name(i)] = str(jax.random.key_impl(x))
@@ -149,8 +169,20 @@ def _to_saveable(tree: Any) -> tuple[dict[str, np.ndarray], dict[str, str], dict
     if x.size == 0:
       empty[_name(i)] = _spec(x)
     else:
-      arrays[_name(i)] = np.asarray(jax.device_get(x))
+      named.append((_name(i), _may_alias(x)))
+      leaves.append(x)
+  host = jax.device_get(leaves)
+  arrays = {name: np.array(h, copy=True) if alias else np.asarray(h)
+            for (name, alias), h in zip(named, host)}
   return arrays, impls, empty
+
+
+def _may_alias(x: Any) -> bool:
+  """Whether device_get of `x` may return memory someone else holds: a jax array on a CPU
+  device (a view of its buffer), or a host array (itself, which its owner may change)."""
+  if not isinstance(x, jax.Array):
+    return True
+  return any(d.platform == "cpu" for d in x.sharding.device_set)
 
 
 def _abstract(template: Any) -> dict[str, jax.ShapeDtypeStruct]:
@@ -245,16 +277,52 @@ class Checkpointer:
     options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True,
                                            enable_async_checkpointing=False)
     self._manager = ocp.CheckpointManager(self.directory, options=options)
+    self._writer = concurrent.futures.ThreadPoolExecutor(
+        max_workers=1, thread_name_prefix="swil_jax-checkpoint")
+    self._in_flight: Optional[concurrent.futures.Future] = None
+    self.in_flight_step: Optional[int] = None   # the step save_async is writing
 
   def steps(self) -> list[int]:
-    """The finalized steps on disk, oldest first."""
+    """The finalized steps on disk, oldest first (after the save in flight, if any)."""
+    self.wait()
     return sorted(self._manager.all_steps())
 
   def save(self, step: int, state: Any, meta: dict[str, Any]) -> None:
     """Saves synchronously: returns once step `step` is complete (renamed) on disk."""
+    self.wait()
+    self._write(step, *self._host_copy(state, meta))
+
+  def save_async(self, step: int, state: Any, meta: dict[str, Any]) -> None:
+    """Starts saving step `step`; returns once `state` is copied to host memory.
+
+    The write (CRCs, orbax's save, its atomic rename, retention) runs in a background
+    thread; `wait` blocks until it is on disk and raises its error (DiskFull as `save`
+    raises it). The save in flight before this one is waited for first, so a failed
+    earlier save raises here, before anything of this one is done.
+    """
+    self.wait()
+    copy = self._host_copy(state, meta)
+    self.in_flight_step = step
+    self._in_flight = self._writer.submit(self._write, step, *copy)
+
+  def wait(self) -> None:
+    """Blocks until the save in flight (if any) is on disk; re-raises its error."""
+    future, self._in_flight = self._in_flight, None
+    self.in_flight_step = None
+    if future is not None:
+      future.result()
+
+  @staticmethod
+  def _host_copy(state: Any, meta: dict[str, Any]) -> tuple:
+    """What `_write` saves: (host arrays, key impls, zero-size leaves, meta)."""
     if _INTEGRITY in meta:
       raise ValueError(f"meta key {_INTEGRITY!r} is reserved")
-    arrays, impls, empty = _to_saveable(state)
+    return (*_to_saveable(state), dict(meta))
+
+  def _write(self, step: int, arrays: dict[str, np.ndarray], impls: dict[str, str],
+             empty: dict[str, list], meta: dict[str, Any]) -> None:
+    """Writes step `step` of host arrays and returns once it is renamed into place; on an
+    error the half-written step is removed (DiskFull for a full disk)."""
     integrity = {"crc32": {k: _crc(v) for k, v in arrays.items()}, "key_impls": impls,
                  "empty": empty, "num_leaves": len(arrays) + len(empty)}
     args = ocp.args.Composite(state=ocp.args.StandardSave(arrays),
@@ -267,7 +335,7 @@ class Checkpointer:
       if not is_disk_full(e):
         raise
       need = sum(a.nbytes for a in arrays.values())
-      kept = self.steps()
+      kept = sorted(self._manager.all_steps())   # not steps(): this may be the save in flight
       raise DiskFull(
           f"no space left on device while saving checkpoint {step} to {self.directory}: a "
           f"checkpoint of this run takes up to {mb(need)} ({len(arrays)} arrays; orbax "
@@ -304,6 +372,7 @@ class Checkpointer:
 
     The JSON is read first: it names the zero-size leaves, which orbax holds no arrays of.
     """
+    self.wait()
     meta = dict(self._manager.restore(
         step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"])
     integrity = meta.pop(_INTEGRITY, None)
@@ -325,7 +394,7 @@ class Checkpointer:
     Raises:
       CheckpointError if checkpoints exist but none can be read (nothing is moved).
     """
-    steps = self.steps()
+    steps = self.steps()   # after the save in flight
     errors: list[tuple[int, str]] = []
     for step in reversed(steps):
       try:
@@ -355,4 +424,9 @@ class Checkpointer:
     return dest
 
   def close(self) -> None:
-    self._manager.close()
+    """Waits for the save in flight (raising its error), then closes the manager."""
+    try:
+      self.wait()
+    finally:
+      self._writer.shutdown(wait=True)
+      self._manager.close()

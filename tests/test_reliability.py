@@ -186,19 +186,70 @@ def test_all_checkpoints_unreadable_raises_and_moves_nothing(tmp_path):
   assert sorted(os.listdir(d)) == ["1", "2"] and not (tmp_path / "ck_corrupt").exists()
 
 
+def test_async_save_holds_the_state_of_its_call_through_a_donating_update(tmp_path):
+  """save_async copies the state before it returns: a donating jitted update of the very
+  arrays right after it (as the next chunk is) does not reach the checkpoint."""
+  c = ckpt_lib.Checkpointer(str(tmp_path / "ck"), keep=2)
+  state = jax.tree.map(jnp.copy, _state())   # arrays of this test alone (donated below)
+  c.save_async(1, state, {"chunk": 1})
+  assert c.in_flight_step == 1
+  bump = jax.jit(lambda s: jax.tree.map(lambda x: x if ckpt_lib.is_key(x) else x + 1, s),
+                 donate_argnums=0)
+  bumped = bump(state)
+  c.wait()
+  assert c.in_flight_step is None and c.steps() == [1]
+  _assert_same(c.restore_latest(_state(9.0))[1], _state())
+  np.testing.assert_array_equal(np.asarray(bumped["params"]["w"]), np.arange(1000) + 1)
+  c.close()
+
+
+def test_async_save_whose_write_fails_leaves_the_previous_checkpoint_restorable(tmp_path,
+                                                                               monkeypatch):
+  """A background write that fails half-way (files of step 2 already in its tmp directory):
+  `wait` raises the write's error, the half-written step is removed, and step 1 restores,
+  in this process and in a fresh one; the next save works."""
+  d = tmp_path / "ck"
+  c = ckpt_lib.Checkpointer(str(d), keep=3)
+  c.save_async(1, _state(1.0), {"chunk": 1})
+  c.wait()
+  real_save = c._manager.save
+
+  def half_written(step, *args, **kwargs):
+    part = d / f"{step}{ckpt_lib.TMP_SUFFIX}"
+    (part / "state").mkdir(parents=True)
+    (part / "state" / "_METADATA").write_bytes(b"{")
+    raise RuntimeError("write interrupted")
+  monkeypatch.setattr(c._manager, "save", half_written)
+  c.save_async(2, _state(2.0), {"chunk": 2})   # returns: the write runs in the background
+  with pytest.raises(RuntimeError, match="write interrupted"):
+    c.wait()
+  assert os.listdir(d) == ["1"] and c.steps() == [1]
+  for reader in (c, ckpt_lib.Checkpointer(str(d))):
+    step, state, meta = reader.restore_latest(_state())
+    assert step == 1 and meta == {"chunk": 1}
+    _assert_same(state, _state(1.0))
+  monkeypatch.setattr(c._manager, "save", real_save)
+  c.save_async(2, _state(2.0), {"chunk": 2})
+  c.close()   # waits for the write
+  assert ckpt_lib.Checkpointer(str(d)).steps() == [1, 2]
+
+
 _WRITER = """
 import sys, numpy as np
 from swil_jax import checkpoint as ck
 c = ck.Checkpointer(sys.argv[1], keep=3)
 c.save(1, {"x": np.zeros(10, np.float32)}, {"chunk": 1})
 print("saved 1", flush=True)
-c.save(2, {"x": np.random.default_rng(0).random(60_000_000).astype(np.float32)}, {"chunk": 2})
+c.save_async(2, {"x": np.random.default_rng(0).random(60_000_000).astype(np.float32)},
+             {"chunk": 2})
+c.wait()
 print("saved 2", flush=True)
 """
 
 
 def test_write_killed_midway_leaves_the_previous_checkpoint_intact(tmp_path):
-  """A real SIGKILL while orbax writes a 240 MB step: the step never appears."""
+  """A real SIGKILL while a background save (save_async) writes a 240 MB step: the step
+  never appears, the previous one restores."""
   d = tmp_path / "ck"
   p = subprocess.Popen([sys.executable, "-c", _WRITER, str(d)], stdout=subprocess.PIPE,
                        stderr=subprocess.DEVNULL, text=True,
