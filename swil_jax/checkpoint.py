@@ -289,8 +289,7 @@ class Checkpointer:
 
   def save(self, step: int, state: Any, meta: dict[str, Any]) -> None:
     """Saves synchronously: returns once step `step` is complete (renamed) on disk."""
-    self.wait()
-    self._write(step, *self._host_copy(state, meta))
+    self._write(step, *self.snapshot(state, meta))
 
   def save_async(self, step: int, state: Any, meta: dict[str, Any]) -> None:
     """Starts saving step `step`; returns once `state` is copied to host memory.
@@ -300,10 +299,22 @@ class Checkpointer:
     raises it). The save in flight before this one is waited for first, so a failed
     earlier save raises here, before anything of this one is done.
     """
+    self.write_async(step, self.snapshot(state, meta))
+
+  def snapshot(self, state: Any, meta: dict[str, Any]) -> tuple:
+    """What a save of `state` writes, copied to host memory (after the save in flight):
+    `save_async`'s first half, for a caller with work to do between the copy and the
+    write (train() writes the chunk's metrics line there)."""
     self.wait()
-    copy = self._host_copy(state, meta)
+    if _INTEGRITY in meta:
+      raise ValueError(f"meta key {_INTEGRITY!r} is reserved")
+    return (*_to_saveable(state), dict(meta))
+
+  def write_async(self, step: int, snapshot: tuple) -> None:
+    """`save_async`'s second half: writes a `snapshot` as step `step` in the background."""
+    self.wait()
     self.in_flight_step = step
-    self._in_flight = self._writer.submit(self._write, step, *copy)
+    self._in_flight = self._writer.submit(self._write, step, *snapshot)
 
   def wait(self) -> None:
     """Blocks until the save in flight (if any) is on disk; re-raises its error."""
@@ -312,12 +323,10 @@ class Checkpointer:
     if future is not None:
       future.result()
 
-  @staticmethod
-  def _host_copy(state: Any, meta: dict[str, Any]) -> tuple:
-    """What `_write` saves: (host arrays, key impls, zero-size leaves, meta)."""
-    if _INTEGRITY in meta:
-      raise ValueError(f"meta key {_INTEGRITY!r} is reserved")
-    return (*_to_saveable(state), dict(meta))
+  def raise_if_failed(self) -> None:
+    """Raises the error of a background save that has failed; returns at once otherwise."""
+    if self._in_flight is not None and self._in_flight.done():
+      self.wait()
 
   def _write(self, step: int, arrays: dict[str, np.ndarray], impls: dict[str, str],
              empty: dict[str, list], meta: dict[str, Any]) -> None:

@@ -10,6 +10,7 @@ and calls `train.train` (exit codes: docs/cluster.md). docs/architecture.md, "Th
 import argparse
 import dataclasses
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any, Optional, Sequence
@@ -123,6 +124,14 @@ def build_parser() -> argparse.ArgumentParser:
                  help="JSON file with (nested) config overrides")
   p.add_argument("--wandb", action="store_true", help="also log to Weights & Biases (if installed)")
   p.add_argument("--no-progress", action="store_true", help="no progress bar")
+  p.add_argument("--compile-cache", default=None, metavar="DIR", dest="compile_cache",
+                 help="JAX's persistent compilation cache: a second run of the same "
+                      "configuration loads its compiled programs from DIR instead of "
+                      f"compiling them again. Default: ${COMPILE_CACHE_ENV} if set (empty: "
+                      "off), else $JAX_COMPILATION_CACHE_DIR if set, else "
+                      "$XDG_CACHE_HOME/swil_jax/jax (~/.cache/swil_jax/jax)")
+  p.add_argument("--no-compile-cache", action="store_true", dest="no_compile_cache",
+                 help="compile every program, with no persistent compilation cache")
   p.add_argument("--distributed", action="store_true",
                  help="multi-process run: jax.distributed.initialize() (auto-detects SLURM/OMPI; "
                       "also done when JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES, JAX_PROCESS_ID "
@@ -133,7 +142,51 @@ def build_parser() -> argparse.ArgumentParser:
 
 # Flags that are not config fields (config flags are only in the namespace when given).
 _CLI_ONLY = ("preset", "seeds", "out", "resume", "config", "wandb", "no_progress", "distributed",
-             "controls", "cpu_devices")
+             "controls", "cpu_devices", "compile_cache", "no_compile_cache")
+
+# The environment variable that sets the CLI's compilation cache directory ("" turns it off).
+COMPILE_CACHE_ENV = "SWIL_COMPILE_CACHE"
+
+
+def compile_cache_dir(flag: Optional[str], off: bool,
+                      environ: Optional[dict[str, str]] = None) -> Optional[str]:
+  """The persistent compilation cache directory of a CLI run, or None for none.
+
+  In order: --no-compile-cache (`off`): none; --compile-cache DIR (`flag`); $SWIL_COMPILE_CACHE
+  ("" for none); $JAX_COMPILATION_CACHE_DIR, JAX's own variable (the directory JAX already
+  reads it from); else $XDG_CACHE_HOME/swil_jax/jax, ~/.cache/swil_jax/jax without it. An
+  entry is keyed by the program, the compile options, the XLA flags and the jax/XLA
+  versions, so a hit is the program compiling would have made (tests/conftest.py, whose
+  cache the suite's CLI runs use through $SWIL_COMPILE_CACHE).
+  """
+  environ = os.environ if environ is None else environ
+  if off:
+    return None
+  if flag is not None:
+    if not flag:
+      raise ConfigError("--compile-cache needs a directory (--no-compile-cache turns it off)")
+    return flag
+  if COMPILE_CACHE_ENV in environ:
+    return environ[COMPILE_CACHE_ENV] or None
+  if environ.get("JAX_COMPILATION_CACHE_DIR"):
+    return environ["JAX_COMPILATION_CACHE_DIR"]
+  base = environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+  return os.path.join(base, "swil_jax", "jax")
+
+
+def use_compile_cache(directory: Optional[str]) -> None:
+  """Points JAX's persistent compilation cache at `directory` (None: no persistent cache),
+  caching every program however short its compile and however small (tests/conftest.py's
+  settings: a run's many small programs add up). A cache this process already opened in
+  another directory is closed first (`reset_cache`), so the new one takes effect."""
+  import jax
+  from jax.experimental.compilation_cache import compilation_cache
+  if jax.config.jax_compilation_cache_dir != directory:
+    jax.config.update("jax_compilation_cache_dir", directory)
+    compilation_cache.reset_cache()
+  if directory is not None:
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
 def config_from_args(ns: argparse.Namespace) -> TrainConfig:
@@ -202,11 +255,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         cpu_devices.use(ns.cpu_devices, seeds * len(reward_factors or [1]))
       except ValueError as e:
         raise ConfigError(str(e))
+    cache = compile_cache_dir(ns.compile_cache, ns.no_compile_cache)
   except ConfigError as e:   # train() validates the config (a ConfigError exits 2 below)
     parser.exit(2, f"error: {e}\n")
   from swil_jax.checkpoint import CheckpointError, DiskFull
   from swil_jax.demos import DemoError
-  from swil_jax.runlog import resume_command
+  from swil_jax.runlog import breakdown_text, resume_command
+  use_compile_cache(cache)
   try:
     result = train_lib.train(cfg, seeds=seeds, reward_factors=reward_factors,
                              env_reward_factors=env_reward_factors, out_dir=ns.out,
@@ -232,6 +287,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     summary["normalized_return_per_seed"] = result.normalized_return.tolist()
   if reward_factors is not None:   # the per-seed lists split by arm
     summary["arms"] = config_lib.split_arms(summary, reward_factors, env_reward_factors, seeds)
+  if result.time is not None:   # where the wall time went (summary.json: time_breakdown)
+    print(f"time: {breakdown_text(result.time)}", file=sys.stderr)
   print(json.dumps(summary))
   return 0
 

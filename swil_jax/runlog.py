@@ -11,7 +11,9 @@ Layout of `--out DIR`:
   checkpoints/    orbax checkpoints of the full train state (last k kept)
   policy/         orbax checkpoint of the SAC policy params + obs normalizer (all seeds)
   policy.json     what `swil_jax.policy.load_policy` needs to rebuild the policy
-  summary.json    final eval returns, normalized returns, wall times
+  summary.json    final eval returns, normalized returns, and where the wall time went:
+                  `wall_seconds`, `time_breakdown` (seconds per part, `TIME_PARTS` plus
+                  "other"), `seconds_to_first_chunk` (`TimeBreakdown`)
 
 Every write either completes or leaves the file as it was: whole-file writes go through a
 temporary file and a rename, appends are cut back to their old size when they fail. A full
@@ -126,6 +128,100 @@ class _TensorBoard:
 
   def close(self) -> None:
     """Nothing to flush: every write is already on disk."""
+
+
+# The parts of a run's wall time, in the order they happen (`TimeBreakdown`).
+TIME_PARTS = ("setup", "compile_init", "init", "restore", "compile_chunk", "compile_evaluate",
+              "chunks", "evaluations", "checkpoints", "logging", "finish")
+# What each part counts, for `--help`-like texts and README.
+TIME_PART_HELP = {
+    "setup": "config and run-directory checks, demos, env, reward and program build",
+    "compile_init": "compiling the init (+ prefill) program",
+    "init": "running it",
+    "restore": "reading the checkpoint of a resumed run",
+    "compile_chunk": "compiling the chunk program",
+    "compile_evaluate": "compiling the evaluation program",
+    "chunks": "the chunks, on the device's timeline",
+    "evaluations": "the evaluations, on the device's timeline",
+    "checkpoints": "the host's share of checkpoints: the copy to host memory and waits for "
+                   "a background write",
+    "logging": "metrics lines, TensorBoard, events, the progress bar",
+    "finish": "saving the policy and the summary",
+}
+# The keys of a metrics line that are wall-clock measurements (they differ between two runs
+# of one program).
+TIMING_KEYS = ("steps_per_sec", "chunk_seconds", "eval_seconds", "checkpoint_seconds",
+               "wall_seconds")
+
+
+class TimeBreakdown:
+  """Where a run's wall time goes, from its creation (train()'s start) on: seconds per part
+  (TIME_PARTS), each second of the wall in at most one part; `summary()` adds "other",
+  the wall time in none of them (dispatch, Python between the parts).
+
+  The host loop waits for a device result only when it needs it, so the chunks' and
+  evaluations' seconds are measured on the device's timeline as the host sees it: from when
+  the device could start the work (its dispatch, or the end of the work queued before it)
+  to when its result is ready (`device_interval`). Host work of another part done while a
+  chunk runs (logging the previous chunk) is counted in that part and taken out of the
+  chunk's interval, so the parts add up to the wall.
+  """
+
+  def __init__(self):
+    self.start = time.perf_counter()
+    self.seconds = dict.fromkeys(TIME_PARTS, 0.0)
+    self.first_chunk_at: Optional[float] = None
+    self._device_free = self.start   # when the work queued so far was last seen done
+    self._host: list[tuple[float, float]] = []   # (start, end) of parts since then
+
+  def add(self, part: str, seconds: float) -> None:
+    self.seconds[part] += seconds
+
+  @contextlib.contextmanager
+  def part(self, name: str) -> Iterator[None]:
+    """Counts the block's seconds in part `name`."""
+    t = time.perf_counter()
+    try:
+      yield
+    finally:
+      end = time.perf_counter()
+      self.add(name, end - t)
+      self._host.append((t, end))
+
+  def first_chunk(self) -> None:
+    """Marks the dispatch of the run's first chunk (the first call only)."""
+    if self.first_chunk_at is None:
+      self.first_chunk_at = time.perf_counter() - self.start
+
+  def device_interval(self, part: str, dispatched: float, ready: float) -> float:
+    """Counts, in `part`, device work dispatched at `dispatched` whose result the host saw
+    ready at `ready`: from max(dispatched, the end of the work before it) to `ready`,
+    less the host seconds of other parts in that interval; returns those seconds."""
+    start = max(dispatched, self._device_free)
+    hidden = sum(max(0.0, min(end, ready) - max(t, start)) for t, end in self._host)
+    seconds = max(0.0, ready - start - hidden)
+    self._device_free, self._host = ready, []
+    self.add(part, seconds)
+    return seconds
+
+  def summary(self) -> dict:
+    """{"wall_seconds", "time_breakdown": {part: seconds, ..., "other"},
+    "seconds_to_first_chunk"} as summary.json records them."""
+    wall = time.perf_counter() - self.start
+    parts = dict(self.seconds)
+    parts["other"] = wall - sum(parts.values())
+    return {"wall_seconds": wall, "time_breakdown": parts,
+            "seconds_to_first_chunk": self.first_chunk_at}
+
+
+def breakdown_text(summary: Mapping[str, Any]) -> str:
+  """One line of `TimeBreakdown.summary()`: the wall and its parts over 0.05 s, largest
+  first ("wall 95.1 s: chunks 60.2, compile_chunk 20.3, ..."), for the CLI's last line."""
+  parts = sorted(((v, k) for k, v in summary["time_breakdown"].items() if abs(v) >= 0.05),
+                 reverse=True)
+  first = summary.get("seconds_to_first_chunk")
+  return (f"wall {summary['wall_seconds']:.1f} s: " + ", ".join(f"{k} {v:.1f}" for v, k in parts)
+          + (f" (first chunk at {first:.1f} s)" if first is not None else ""))
 
 
 def _flatten(d: dict, prefix: str = "") -> dict:
@@ -344,9 +440,20 @@ class RunDir:
     with self._writes("an event", path, len(text)):
       _append(path, text)
 
-  def finish(self, result: Any, *, init_time: float, compile_time: float, expert: Any, obs_size: int,
+  def finish(self, result: Any, *, timing: TimeBreakdown, expert: Any, obs_size: int,
              action_size: int) -> None:
-    """Saves the policy and summary.json."""
+    """Saves the policy, waits for the checkpoint in flight (its error, DiskFull included,
+    is raised before summary.json exists), and writes summary.json with `timing`'s
+    breakdown (the policy's save counted as "finish")."""
+    with timing.part("finish"):
+      self._save_policy(result, obs_size=obs_size, action_size=action_size)
+    with timing.part("checkpoints"):
+      self.checkpointer.wait()
+    with timing.part("finish"):
+      self._write_summary(result, timing=timing, expert=expert)
+
+  def _save_policy(self, result: Any, *, obs_size: int, action_size: int) -> None:
+    """policy/ (orbax) and policy.json."""
     import shutil
 
     import orbax.checkpoint as ocp
@@ -373,6 +480,12 @@ class RunDir:
                       indent=2)
     with self._writes("policy.json", self.path / "policy.json", len(text)):
       fileio.atomic_write(self.path / "policy.json", text)
+
+  def _write_summary(self, result: Any, *, timing: TimeBreakdown, expert: Any) -> None:
+    """summary.json; then closes TensorBoard and wandb."""
+    cfg = json.loads((self.path / "config.json").read_text())
+    times = timing.summary()
+    parts = times["time_breakdown"]
     summary = {
         "env_steps": result.metrics[-1]["env_steps"] if result.metrics else None,
         "eval_return_mean_per_seed": (result.eval_returns.mean(axis=1).tolist()
@@ -385,9 +498,13 @@ class RunDir:
         # per-seed lists above: run a * seeds + j is seed j with reward_factors[a]
         "seeds": cfg["seeds"], "reward_factors": self.reward_factors,
         "env_reward_factors": self.env_reward_factors,
-        "init_seconds": init_time,  # compiling init + prefill + running them
-        "chunk_compile_seconds": compile_time,
+        # compiling init + prefill and running them (or restoring a checkpoint)
+        "init_seconds": parts["compile_init"] + parts["init"] + parts["restore"],
+        "chunk_compile_seconds": parts["compile_chunk"],
         "train_seconds": float(sum(m["chunk_seconds"] for m in result.metrics)),
+        # this process's wall time and its parts (a resumed run: since the resume)
+        **times,
+        "compile_cache": jax.config.jax_compilation_cache_dir or None,
         "device": jax.devices()[0].device_kind,
         # the devices the final train state is spread over (sharding.plan's layout)
         "state_devices": state_devices(result.state),

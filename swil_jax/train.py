@@ -188,6 +188,9 @@ class TrainResult(NamedTuple):
   eval_returns: np.ndarray    # [runs, eval_episodes] of the final evaluation
   normalized_return: Optional[np.ndarray]  # [runs] mean return / expert return
   schedule: Schedule
+  # where the wall time went: runlog.TimeBreakdown.summary() (wall_seconds, time_breakdown,
+  # seconds_to_first_chunk), as summary.json records it
+  time: Optional[dict] = None
 
 
 class TrainingDiverged(RuntimeError):
@@ -270,8 +273,11 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequen
                 stop: preempt.StopOnSignal, lock: runlock.RunLock) -> TrainResult:
   """train()'s steps, in order: every check that needs no build (config, factors, run
   directory, demos: `_claim_run_dir`), the program (`_build`), the memory check, the state
-  (`_restore_or_init`), the compiled chunk, the chunks (`_run_chunks`), the result."""
+  (`_restore_or_init`), the compiled chunk and evaluation, the chunks (`_run_chunks`), the
+  result; the wall time of each step goes into a `runlog.TimeBreakdown` (summary.json,
+  `TrainResult.time`)."""
   from swil_jax import runlog   # orbax: imported when a run starts, not for --help
+  timing = runlog.TimeBreakdown()
   cfg = presets.with_env_defaults(cfg)   # the same config as the CLI's for the same fields
   check_cpu_devices(cpu_devices)
   layout = validate(cfg, seeds=seeds, devices=devices, verbose=True,   # device layout
@@ -292,25 +298,27 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequen
                        reward_factors=factors, env_reward_factors=env_factors,
                        cpu_devices=cpu_devices)
          if out_dir else None)
-  t0 = time.time()
-  state, start_chunk, lines = _restore_or_init(prog, run, abstract, resume=resume)
+  timing.add("setup", time.perf_counter() - timing.start)
+  state, start_chunk, lines = _restore_or_init(prog, run, abstract, resume=resume,
+                                               timing=timing)
   if run is not None:   # for the disk-full messages
     run.state_bytes = runlog.state_bytes(state)
-  init_time = time.time() - t0
-  t0 = time.time()
-  chunk_fn = prog.pipe.chunk.lower(state, prog.experts).compile()
-  compile_time = time.time() - t0
+  with timing.part("compile_chunk"):
+    chunk_fn = prog.pipe.chunk.lower(state, prog.experts).compile()
+  with timing.part("compile_evaluate"):   # later calls of pipe.evaluate reuse this program
+    prog.pipe.evaluate.lower(state, _eval_keys(prog, 0)).compile()
 
   state, returns, done = _run_chunks(prog, chunk_fn, state, lines, run, runs=runs,
                                      start_chunk=start_chunk, stop=stop,
                                      stop_after_chunks=stop_after_chunks, progress=progress,
-                                     arms=(factors, env_factors, seeds))
+                                     arms=(factors, env_factors, seeds), timing=timing)
   sched = prog.pipe.schedule
   if stop.requested and done < sched.num_chunks:
     _stop_at_boundary(stop, run, state, done, sched)   # raises TrainingStopped
   if returns is None and start_chunk >= sched.num_chunks:
     # Resumed a finished run (e.g. killed while saving the policy): redo its final eval.
-    returns = _evaluate(prog, state, sched.num_chunks)
+    with timing.part("evaluations"):
+      returns = _evaluate(prog, state, sched.num_chunks)
 
   policy_params = sharding.host_view(state.policy_tree())
   expert = prog.expert
@@ -319,9 +327,12 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequen
   result = TrainResult(state=state, policy_params=policy_params, metrics=lines,
                        eval_returns=returns, normalized_return=norm, schedule=sched)
   if run is not None and (stop_after_chunks is None or stop_after_chunks >= sched.num_chunks):
-    run.finish(result, init_time=init_time, compile_time=compile_time, expert=expert,
-               obs_size=prog.obs_size, action_size=prog.action_size)
-  return result
+    run.finish(result, timing=timing, expert=expert, obs_size=prog.obs_size,
+               action_size=prog.action_size)
+  elif run is not None:
+    with timing.part("checkpoints"):
+      run.checkpointer.wait()
+  return result._replace(time=timing.summary())
 
 
 def check_cpu_devices(cpu_devices: Optional[int]) -> None:
@@ -390,14 +401,16 @@ def _build(cfg: TrainConfig, layout: sharding.Layout, *, seeds: int,
                   eval_keys, obs_size, action_size)
 
 
-def _restore_or_init(prog: _Program, run: Any, abstract: Any, *, resume: bool
-                     ) -> tuple[LearnerState, int, list[dict]]:
+def _restore_or_init(prog: _Program, run: Any, abstract: Any, *, resume: bool,
+                     timing: Any) -> tuple[LearnerState, int, list[dict]]:
   """(state, chunks already done, their metrics lines): the newest readable checkpoint of
   a resumed run (restoring runs no init program; killed before the first checkpoint: start
-  over), else `pipe.init`."""
+  over), else `pipe.init`, compiled ahead of its call so that `timing` (a
+  runlog.TimeBreakdown) holds compile_init and init apart."""
   state, start_chunk, lines = None, 0, []
   if run is not None and resume:
-    restored = run.checkpointer.restore_latest(abstract)
+    with timing.part("restore"):
+      restored = run.checkpointer.restore_latest(abstract)
     if restored is None:
       lines = run.truncate_metrics(0)
     else:
@@ -412,15 +425,26 @@ def _restore_or_init(prog: _Program, run: Any, abstract: Any, *, resume: bool
     run.log_event({"resumed": True, "resumed_from_chunk": start_chunk,
                    "env_steps": int(meta["env_steps"]) if restored else 0})
   if state is None:
-    state = prog.pipe.init(prog.init_arg, prog.experts)
-  jax.block_until_ready(state)
+    with timing.part("compile_init"):   # the call below reuses this program
+      prog.pipe.init.lower(prog.init_arg, prog.experts).compile()
+    with timing.part("init"):
+      state = prog.pipe.init(prog.init_arg, prog.experts)
+      jax.block_until_ready(state)
+  else:
+    with timing.part("restore"):
+      jax.block_until_ready(state)
   return state, start_chunk, lines
 
 
+def _eval_keys(prog: _Program, chunk: int) -> jax.Array:
+  """The evaluation keys after `chunk` chunks: each run's eval key folded with `chunk`, so
+  an evaluation does not depend on how many this process ran (a resume)."""
+  return jax.vmap(jax.random.fold_in, in_axes=(0, None))(prog.eval_keys, chunk)
+
+
 def _evaluate(prog: _Program, state: LearnerState, chunk: int) -> np.ndarray:
-  """Eval returns [R, episodes] after `chunk` chunks (each run's eval key folded with it)."""
-  keys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(prog.eval_keys, chunk)
-  return np.asarray(jax.device_get(prog.pipe.evaluate(state, keys)))
+  """Eval returns [R, episodes] after `chunk` chunks, waited for."""
+  return np.asarray(jax.device_get(prog.pipe.evaluate(state, _eval_keys(prog, chunk))))
 
 
 def _nonfinite(m: dict, returns: Optional[np.ndarray], runs: int) -> tuple[list[str], set[int]]:
@@ -450,44 +474,56 @@ def eval_shown(line: dict, factors: Optional[Sequence[float]],
   return config_lib.arm_means(line["eval_return_per_seed"], factors, env_factors, seeds)
 
 
-def _run_chunks(prog: _Program, chunk_fn: Any, state: LearnerState, lines: list[dict], run: Any,
-                *, runs: int, start_chunk: int, stop: preempt.StopOnSignal,
-                stop_after_chunks: Optional[int], progress: bool,
-                arms: tuple[Optional[tuple[float, ...]], Optional[tuple[float, ...]], int]
-                ) -> tuple[LearnerState, Optional[np.ndarray], int]:
-  """The host loop: one compiled chunk after another until the schedule's end, a stop
-  signal or `stop_after_chunks`; after each, its metrics line (means and `_per_seed`
-  lists), the evaluation every eval_every_chunks and at the end, the divergence check
-  (TrainingDiverged, nothing logged for the bad chunk), the line appended to `lines` and
-  metrics.jsonl, the checkpoint, and the progress bar (`eval_shown`; arms: the run's
-  (reward factors, env reward factors, seeds)). Returns (state, last eval returns or None,
-  chunks done)."""
-  from swil_jax import runlog
+class _InFlight(NamedTuple):
+  """A chunk dispatched and not yet logged: what `_log_chunk` reads of it."""
+  chunk: int              # its number, 1-based: the state's chunk boundary after it
+  metrics: Any            # its metrics, on the device
+  env_steps: Any          # a device copy of state.env_steps (the next chunk takes the state)
+  returns: Any            # the evaluation dispatched after it (device), or None
+  dispatched: float       # perf_counter() at its dispatch
+  eval_dispatched: Optional[float]
+
+
+def _dispatch(prog: _Program, chunk_fn: Any, state: LearnerState, chunk: int, *,
+              evaluate: bool, timing: Any) -> tuple[LearnerState, _InFlight]:
+  """Dispatches chunk `chunk` + 1 on `state` and, when `evaluate`, the evaluation of the
+  state it makes; waits for neither (JAX's asynchronous dispatch). The chunk donates its
+  input state: what the host reads of it later is in the returned _InFlight."""
+  timing.first_chunk()
+  t = time.perf_counter()
+  state, m = chunk_fn(state, prog.experts)
+  steps = jnp.copy(state.env_steps)
+  returns, t_eval = None, None
+  if evaluate:
+    t_eval = time.perf_counter()
+    returns = prog.pipe.evaluate(state, _eval_keys(prog, chunk + 1))
+  return state, _InFlight(chunk + 1, m, steps, returns, t, t_eval)
+
+
+def _log_chunk(prog: _Program, f: _InFlight, lines: list[dict], run: Any, *, runs: int,
+               timing: Any) -> tuple[dict, Optional[np.ndarray]]:
+  """Waits for chunk `f` (and its evaluation), checks it for divergence (TrainingDiverged,
+  nothing logged for it) and returns (its metrics line, its eval returns or None); the
+  line's chunk_seconds / eval_seconds are the device's time for them (`timing`)."""
   sched, expert = prog.pipe.schedule, prog.expert
-  bar = runlog.Progress(sched.total_env_steps, enabled=progress)
-  last_eval, returns = None, None
-  done = start_chunk   # chunks finished: the state's chunk boundary
-  for c in range(start_chunk, sched.num_chunks):
-    if stop_after_chunks is not None and c >= stop_after_chunks:
-      break
-    if stop.requested:   # a SIGTERM/SIGINT came during the previous chunk (or before)
-      break
-    t_chunk = time.time()
-    state, m = chunk_fn(state, prog.experts)
-    m = jax.device_get(m)
-    elapsed = time.time() - t_chunk
-    env_steps = int(np.asarray(sharding.to_host(state.env_steps)).reshape(-1)[0])
-    line = {"chunk": c + 1, "env_steps": env_steps,
-            "steps_per_sec": sched.chunk_env_steps * runs / elapsed,
+  jax.block_until_ready(f.metrics)
+  elapsed = timing.device_interval("chunks", f.dispatched, time.perf_counter())
+  eval_seconds = None
+  if f.returns is not None:
+    jax.block_until_ready(f.returns)
+    eval_seconds = timing.device_interval("evaluations", f.eval_dispatched, time.perf_counter())
+  with timing.part("logging"):
+    m, returns = jax.device_get((f.metrics, f.returns))
+    env_steps = int(np.asarray(sharding.to_host(f.env_steps)).reshape(-1)[0])
+    line = {"chunk": f.chunk, "env_steps": env_steps,
+            "steps_per_sec": sched.chunk_env_steps * runs / max(elapsed, 1e-9),
             "chunk_seconds": elapsed}
     for k, v in m.items():
       v = np.asarray(v, np.float64)
       line[k] = float(np.mean(v))
       line[k + "_per_seed"] = v.tolist()
-    final = c + 1 == sched.num_chunks
-    evaluated = None
-    if (c + 1) % sched.eval_every_chunks == 0 or final:
-      returns = evaluated = _evaluate(prog, state, c + 1)
+    if returns is not None:
+      returns = np.asarray(returns)
       line["eval_return_mean"] = float(returns.mean())
       line["eval_return_per_seed"] = returns.mean(axis=1).tolist()
       line["eval_return_std_per_seed"] = returns.std(axis=1).tolist()
@@ -495,28 +531,114 @@ def _run_chunks(prog: _Program, chunk_fn: Any, state: LearnerState, lines: list[
         norm = returns.mean(axis=1) / expert.return_mean
         line["normalized_return_per_seed"] = norm.tolist()
         line["normalized_return_mean"] = float(norm.mean())
-      last_eval = eval_shown(line, *arms)
-    bad, bad_runs = _nonfinite(m, evaluated, runs)
-    if bad:
-      kept = run.checkpointer.steps() if run is not None else []
-      msg = (f"training diverged at env step {env_steps} (chunk {c + 1}, env steps "
-             f"{env_steps - sched.chunk_env_steps}-{env_steps}): non-finite {', '.join(bad)} "
-             f"in seed index {', '.join(map(str, sorted(bad_runs)))}; nothing was logged or "
-             "checkpointed for this chunk; last good checkpoint: "
-             + (f"chunk {kept[-1]} ({run.checkpointer.directory}/{kept[-1]})" if kept else
-                "none" if run is not None else "none (no run directory)"))
-      if run is not None:
-        run.log_event({"diverged": msg, "env_steps": env_steps})
-      raise TrainingDiverged(msg)
-    lines.append(line)
+      line["eval_seconds"] = eval_seconds
+    bad, bad_runs = _nonfinite(m, returns, runs)
+  if bad:
+    kept = run.checkpointer.steps() if run is not None else []   # after a save in flight
+    msg = (f"training diverged at env step {env_steps} (chunk {f.chunk}, env steps "
+           f"{env_steps - sched.chunk_env_steps}-{env_steps}): non-finite {', '.join(bad)} "
+           f"in seed index {', '.join(map(str, sorted(bad_runs)))}; nothing was logged or "
+           "checkpointed for this chunk; last good checkpoint: "
+           + (f"chunk {kept[-1]} ({run.checkpointer.directory}/{kept[-1]})" if kept else
+              "none" if run is not None else "none (no run directory)"))
     if run is not None:
-      run.append_metrics(line)
-      if sched.checkpoint_every_chunks and ((c + 1) % sched.checkpoint_every_chunks == 0 or final):
-        run.checkpointer.save(c + 1, state, {"chunk": c + 1, "env_steps": env_steps})
-    done = c + 1
-    bar.update(env_steps, line["steps_per_sec"], last_eval)
+      run.log_event({"diverged": msg, "env_steps": env_steps})
+    raise TrainingDiverged(msg)
+  return line, returns
+
+
+def _saves(sched: Schedule, run: Any, chunk: int) -> bool:
+  """Whether chunk boundary `chunk` is checkpointed (every checkpoint_every_chunks and the
+  last, with a run directory and checkpoint_every > 0)."""
+  every = sched.checkpoint_every_chunks
+  return run is not None and bool(every) and (chunk % every == 0 or chunk == sched.num_chunks)
+
+
+def _run_chunks(prog: _Program, chunk_fn: Any, state: LearnerState, lines: list[dict], run: Any,
+                *, runs: int, start_chunk: int, stop: preempt.StopOnSignal,
+                stop_after_chunks: Optional[int], progress: bool,
+                arms: tuple[Optional[tuple[float, ...]], Optional[tuple[float, ...]], int],
+                timing: Any) -> tuple[LearnerState, Optional[np.ndarray], int]:
+  """The host loop: one compiled chunk after another until the schedule's end, a stop
+  signal or `stop_after_chunks`, one chunk ahead of the host.
+
+  Chunk c + 1 (and the evaluation after it, every eval_every_chunks and at the end) is
+  dispatched before the host waits for chunk c, so the device goes from one to the next
+  while the host logs c (`_log_chunk`: its metrics line, means and `_per_seed` lists, the
+  divergence check), appends the line to `lines` and metrics.jsonl, and updates the
+  progress bar (`eval_shown`; arms: the run's (reward factors, env reward factors,
+  seeds)): one wait per chunk. A bad chunk c is found while c + 1 runs; nothing is logged
+  or checkpointed for either, as the synchronous loop does for c alone. A chunk whose
+  boundary is checkpointed is logged before the next is dispatched, since that one takes
+  (donates) the state: its line is written, then the state is copied to host memory and
+  written in the background (`checkpoint.Checkpointer.save_async`) while the next chunks
+  run. A stop signal ends the loop at the boundary of the last chunk dispatched. The
+  evaluation keys and programs are those of a loop that waits for each chunk, so the
+  metrics lines are the same numbers. Returns (state, last eval returns or None, chunks
+  done); on an error the save in flight is waited for (its own error dropped).
+  """
+  from swil_jax import runlog
+  sched = prog.pipe.schedule
+  bar = runlog.Progress(sched.total_env_steps, enabled=progress)
+  state_box = [state]
+  last = {"returns": None, "shown": None, "done": start_chunk}
+
+  def log(f: _InFlight) -> None:
+    line, returns = _log_chunk(prog, f, lines, run, runs=runs, timing=timing)
+    if returns is not None:
+      last["returns"] = returns
+      last["shown"] = eval_shown(line, *arms)
+    saves = _saves(sched, run, f.chunk)
+    snapshot = None
+    if saves:   # nothing else is in flight: state_box holds this chunk's state
+      t = time.perf_counter()
+      with timing.part("checkpoints"):
+        snapshot = run.checkpointer.snapshot(state_box[0], {"chunk": f.chunk,
+                                                            "env_steps": line["env_steps"]})
+      line["checkpoint_seconds"] = time.perf_counter() - t
+    with timing.part("logging"):
+      if run is not None:
+        run.checkpointer.raise_if_failed()   # a background save that failed stops the run
+      line["wall_seconds"] = time.perf_counter() - timing.start
+      lines.append(line)
+      if run is not None:
+        run.append_metrics(line)
+      bar.update(line["env_steps"], line["steps_per_sec"], last["shown"])
+    if saves:
+      with timing.part("checkpoints"):
+        run.checkpointer.write_async(f.chunk, snapshot)
+    last["done"] = f.chunk
+
+  def more(dispatched: int) -> bool:
+    return (dispatched < sched.num_chunks and not stop.requested
+            and (stop_after_chunks is None or dispatched < stop_after_chunks))
+
+  flight: Optional[_InFlight] = None
+  dispatched = start_chunk
+  try:
+    while True:
+      if flight is not None and (not more(dispatched) or _saves(sched, run, flight.chunk)):
+        log(flight)
+        flight = None
+      if not more(dispatched):
+        break
+      evaluate = ((dispatched + 1) % sched.eval_every_chunks == 0
+                  or dispatched + 1 == sched.num_chunks)
+      state_box[0], new = _dispatch(prog, chunk_fn, state_box[0], dispatched,
+                                    evaluate=evaluate, timing=timing)
+      dispatched += 1
+      if flight is not None:
+        log(flight)   # while the chunk just dispatched runs
+      flight = new
+  except BaseException:
+    if run is not None:
+      try:
+        run.checkpointer.wait()
+      except Exception:  # noqa: BLE001 -- the error being raised is the one to report
+        pass
+    raise
   bar.close()
-  return state, returns, done
+  return state_box[0], last["returns"], last["done"]
 
 
 def _stop_at_boundary(stop: preempt.StopOnSignal, run: Any, state: LearnerState, done: int,

@@ -20,6 +20,9 @@ JAX_CACHE_DIR = os.environ.get("SWIL_TEST_JAX_CACHE",
 JAX_CACHE_ENV = {"JAX_COMPILATION_CACHE_DIR": JAX_CACHE_DIR,
                  "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
                  "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0"} if JAX_CACHE_DIR else {}
+# The CLI's own cache (swil_jax/cli.py: compile_cache_dir) is this one in the suite, in
+# process and in subprocesses alike, never the user's default directory; "" keeps it off.
+JAX_CACHE_ENV["SWIL_COMPILE_CACHE"] = JAX_CACHE_DIR
 os.environ.update(JAX_CACHE_ENV)
 
 # The suite compiles hundreds of small programs and runs most of them for a few hundred

@@ -16,6 +16,7 @@ import json
 import shutil
 from pathlib import Path
 
+from swil_jax.runlog import TIMING_KEYS
 from test_reliability import _assert_bitwise, _restore_raw
 from test_reliability import cli  # noqa: F401  (the fixture: the CLI as a subprocess)
 
@@ -27,7 +28,7 @@ TINY_HOPPER = ["--env", "hopper", "--num_envs", "2", "--env.episode_length", "20
                "--sac.batch_size", "16", "--sac.policy_hidden", "8,8", "--sac.q_hidden", "8,8",
                "--disc.hidden", "8,8", "--disc.batch_size", "16", "--disc.update_every", "8",
                "--reward.num_atoms", "16", "--no-progress"]
-WALL_TIME = ("steps_per_sec", "chunk_seconds")
+WALL_TIME = TIMING_KEYS
 
 
 def _metrics(run: Path) -> list[dict]:

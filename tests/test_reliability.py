@@ -328,7 +328,7 @@ def test_tensorboard_hides_the_killed_runs_tail_on_resume(tmp_path):
 # run). A chunk takes 0.1-0.2 s (measured): the window in which the signal tests' signal
 # lands, as it was with inverted_pendulum's 200-step chunks.
 NUM_CHUNKS, CHUNK_STEPS, PREFILL = 12, 400, 256
-TIMING = ("steps_per_sec", "chunk_seconds")
+TIMING = runlog.TIMING_KEYS   # wall-clock measurements: they differ between two runs
 
 
 def tiny_config(demos: str) -> dict:
@@ -457,6 +457,31 @@ def test_full_run_keeps_the_last_3_checkpoints(full_run):
   assert len(_metrics(full)) == NUM_CHUNKS
   evals = [m["chunk"] for m in _metrics(full) if "eval_return_mean" in m]
   assert evals == [5, 10, 12]
+
+
+def test_full_run_records_where_its_wall_time_went(full_run):
+  """summary.json: the wall and its parts (adding up to it), the time to the first chunk and
+  the compilation cache the CLI used (the suite's); every metrics line its chunk's device
+  seconds, each evaluation's and checkpoint's seconds, and the run's wall clock so far."""
+  from conftest import JAX_CACHE_DIR
+  full, _ = full_run
+  s = json.loads((full / "summary.json").read_text())
+  parts = s["time_breakdown"]
+  assert set(parts) == set(runlog.TIME_PARTS) | {"other"}
+  assert abs(sum(parts.values()) - s["wall_seconds"]) < 1e-6
+  assert all(v >= 0 for k, v in parts.items() if k != "other")
+  assert all(parts[k] > 0 for k in ("setup", "compile_init", "init", "compile_chunk",
+                                    "compile_evaluate", "chunks", "evaluations",
+                                    "checkpoints", "logging", "finish"))
+  assert parts["restore"] == 0 and 0 < s["seconds_to_first_chunk"] < s["wall_seconds"]
+  assert s["compile_cache"] == (JAX_CACHE_DIR or None)
+  assert s["init_seconds"] == parts["compile_init"] + parts["init"]
+  lines = _metrics(full)
+  assert abs(parts["chunks"] - sum(m["chunk_seconds"] for m in lines)) < 1e-9
+  assert [m["chunk"] for m in lines if "eval_seconds" in m] == [5, 10, 12]
+  assert all(m["checkpoint_seconds"] > 0 for m in lines)   # a checkpoint every chunk
+  walls = [m["wall_seconds"] for m in lines]
+  assert walls == sorted(walls) and walls[-1] < s["wall_seconds"]
 
 
 def test_sigkill_then_resume_reproduces_the_uninterrupted_run_bitwise(cli, full_run, tmp_path):
@@ -1031,7 +1056,7 @@ def test_run_dir_writes_on_a_full_disk_raise_and_leave_the_files_as_they_were(sm
                            metrics=[{"env_steps": 100, "chunk_seconds": 1.0}],
                            eval_returns=np.ones((1, 2)), normalized_return=None)
   expert = SimpleNamespace(return_mean=None, directory=None)
-  kw = dict(init_time=0.0, compile_time=0.0, expert=expert, obs_size=4, action_size=1)
+  kw = dict(timing=runlog.TimeBreakdown(), expert=expert, obs_size=4, action_size=1)
   ballast.unlink()
   ballast = _fill(small_disk, leave=100_000)
   with pytest.raises(ckpt_lib.DiskFull, match=f"while writing the policy to {run.path / 'policy'}"
@@ -1047,8 +1072,8 @@ def test_run_dir_writes_on_a_full_disk_raise_and_leave_the_files_as_they_were(sm
 def test_checkpoint_on_a_full_disk_stops_the_run_and_resume_finishes_it(cli, full_run,
                                                                        small_disk):
   """A real 4 MB tmpfs: once checkpoint 4 is on disk, a ballast file leaves 100 kB, less
-  than a checkpoint (~240 kB here), so the save of checkpoint 8 fails. Exit 4, a message
-  with the directory and sizes, chunks 1-8 logged, checkpoint 4 intact; with the ballast
+  than a checkpoint (~240 kB here), so the (background) save of checkpoint 8 fails. Exit
+  4, a message with the directory and sizes, chunks 1-8 logged, checkpoint 4 intact; with the ballast
   removed `--resume` restores 4 and ends equal to the uninterrupted run."""
   full, cfg_file = full_run
   cfg4 = _config_file(cfg_file, small_disk.parent / "every4.json",
@@ -1073,8 +1098,12 @@ def test_checkpoint_on_a_full_disk_stops_the_run_and_resume_finishes_it(cli, ful
   assert lines[at[0] + 1] == ("free space, then continue with: "
                               f"python -m swil_jax.train --out {run} --resume")
   assert sorted(os.listdir(ck)) == ["4"]   # no half-written step left
-  assert [m["chunk"] for m in _metrics(run)] == list(range(1, 9))
-  assert _untimed(_metrics(run)) == _untimed(_metrics(full)[:8])
+  # Checkpoint 8 is written in the background while chunk 9 runs; its error stops the run
+  # at the next line (or at checkpoint 12's copy): lines 1-8 and perhaps a few more.
+  logged = len(_metrics(run))
+  assert 8 <= logged < NUM_CHUNKS
+  assert [m["chunk"] for m in _metrics(run)] == list(range(1, logged + 1))
+  assert _untimed(_metrics(run)) == _untimed(_metrics(full)[:logged])
 
   ballast.unlink()
   rc, _, err = cli.run("--resume", "--out", run)

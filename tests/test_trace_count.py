@@ -15,7 +15,9 @@ import pytest
 from swil_jax import rollout, train
 from swil_jax import demos as demos_lib
 from conftest import TINY_SAC
+from swil_jax import runlog
 from test_policy import SEEDS, counting_train, tiny_run
+from test_train import strip_time
 
 # 3 chunks of 32 env steps after a 32-step prefill, an evaluation after each chunk.
 TINY = TINY_SAC
@@ -56,6 +58,12 @@ def test_compiled_pipeline_reuses_its_programs_for_same_shaped_inputs(tmp_path_f
     state, m = pipe.chunk(state, expert)   # the state carried out is the next call's input
     k = jax.vmap(jax.random.fold_in, in_axes=(0, None))(eval_keys, c + 1)
     returns.append(np.asarray(pipe.evaluate(state, k)))
+    # Each chunk and evaluation waited for, one after the other: train()'s line of the chunk
+    # holds the same numbers.
+    line = run.result.metrics[c]
+    for name, v in jax.device_get(m).items():
+      assert np.asarray(v, np.float64).tolist() == line[name + "_per_seed"], (c, name)
+    assert returns[-1].mean(axis=1).tolist() == line["eval_return_per_seed"]
   assert all(np.all(np.isfinite(r)) for r in returns)
   # The calls of train() and of this test, one trace each.
   assert dict(counts) == {"init": 1, "chunk": 1, "evaluate": 1}
@@ -66,3 +74,28 @@ def test_compiled_pipeline_reuses_its_programs_for_same_shaped_inputs(tmp_path_f
   # only, not compiled.
   pipe.evaluate.trace(jax.tree.map(lambda x: x[:1], state), k[:1])
   assert counts["evaluate"] == 2
+
+
+def test_the_loop_one_chunk_ahead_logs_what_the_loop_that_waits_logs(tmp_path_factory,
+                                                                     monkeypatch):
+  """Without a run directory (no checkpoints) train() dispatches each chunk and its
+  evaluation before it logs the previous chunk; the tiny run checkpoints every chunk, so it
+  logs each before the next starts. Same programs, same keys: the same metrics lines and
+  eval returns, bitwise. And where the run's wall time went: every part, adding up to it."""
+  run = tiny_run(tmp_path_factory)
+  ahead, counts, _ = counting_train(TINY, monkeypatch, seeds=SEEDS)
+  assert dict(counts) == {"init": 1, "chunk": 1, "evaluate": 1}
+  assert strip_time(ahead.metrics) == strip_time(run.result.metrics)
+  np.testing.assert_array_equal(ahead.eval_returns, run.result.eval_returns)
+  # The time breakdown (summary.json's, here TrainResult.time): parts >= 0 but "other".
+  t = ahead.time
+  parts = t["time_breakdown"]
+  assert set(parts) == set(runlog.TIME_PARTS) | {"other"}
+  assert abs(sum(parts.values()) - t["wall_seconds"]) < 1e-6
+  assert all(v >= 0 for k, v in parts.items() if k != "other")
+  assert parts["chunks"] > 0 and parts["evaluations"] > 0 and parts["compile_chunk"] > 0
+  assert parts["checkpoints"] == 0 and parts["restore"] == 0 and parts["finish"] == 0
+  assert 0 < t["seconds_to_first_chunk"] < t["wall_seconds"]
+  assert [m["chunk_seconds"] > 0 and m["eval_seconds"] >= 0 for m in ahead.metrics] == [True] * 3
+  assert parts["chunks"] == sum(m["chunk_seconds"] for m in ahead.metrics)
+  assert not any("checkpoint_seconds" in m for m in ahead.metrics)

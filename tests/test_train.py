@@ -32,8 +32,9 @@ def tiny(demos: str | None = None, **kw) -> TrainConfig:
 
 
 def strip_time(lines):
-  return [{k: v for k, v in m.items() if k not in ("steps_per_sec", "chunk_seconds")}
-          for m in lines]
+  """Metrics lines without their wall-clock measurements (runlog.TIMING_KEYS)."""
+  from swil_jax.runlog import TIMING_KEYS
+  return [{k: v for k, v in m.items() if k not in TIMING_KEYS} for m in lines]
 
 
 # The vmapped-seeds check (seed j of a sweep is seed j run alone, float64) is part of
