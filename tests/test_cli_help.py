@@ -234,3 +234,23 @@ def test_every_bounded_field_is_checked_from_its_metadata():
   assert docs["disc.hidden"].values == "ints >= 1, comma-separated"
   assert docs["sac.alpha_lr"].values == "float > 0 or none"
   assert docs["reward.scale"].values == "finite float"
+
+
+def test_compile_cache_directory_precedence(tmp_path):
+  """--no-compile-cache, then --compile-cache DIR, then $SWIL_COMPILE_CACHE ("" = off), then
+  JAX's own $JAX_COMPILATION_CACHE_DIR, then $XDG_CACHE_HOME/swil_jax/jax (~/.cache/...)."""
+  env = {"SWIL_COMPILE_CACHE": "/a", "JAX_COMPILATION_CACHE_DIR": "/b", "XDG_CACHE_HOME": "/x"}
+  assert cli.compile_cache_dir("/d", True, env) is None
+  assert cli.compile_cache_dir("/d", False, env) == "/d"
+  assert cli.compile_cache_dir(None, False, env) == "/a"
+  assert cli.compile_cache_dir(None, False, dict(env, SWIL_COMPILE_CACHE="")) is None
+  del env["SWIL_COMPILE_CACHE"]
+  assert cli.compile_cache_dir(None, False, env) == "/b"
+  del env["JAX_COMPILATION_CACHE_DIR"]
+  assert cli.compile_cache_dir(None, False, env) == "/x/swil_jax/jax"
+  assert cli.compile_cache_dir(None, False, {"HOME": str(tmp_path)}).endswith(
+      "/.cache/swil_jax/jax")
+  with pytest.raises(config.ConfigError, match="--compile-cache needs a directory"):
+    cli.compile_cache_dir("", False, env)
+  ns = cli.build_parser().parse_args(["--compile-cache", "/c", "--no-compile-cache"])
+  assert (ns.compile_cache, ns.no_compile_cache) == ("/c", True)
