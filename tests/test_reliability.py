@@ -470,9 +470,10 @@ def test_full_run_records_where_its_wall_time_went(full_run):
   assert set(parts) == set(runlog.TIME_PARTS) | {"other"}
   assert abs(sum(parts.values()) - s["wall_seconds"]) < 1e-6
   assert all(v >= 0 for k, v in parts.items() if k != "other")
+  # (evaluations may round to 0 here: a 2-episode eval is ready as soon as its chunk is)
   assert all(parts[k] > 0 for k in ("setup", "compile_init", "init", "compile_chunk",
-                                    "compile_evaluate", "chunks", "evaluations",
-                                    "checkpoints", "logging", "finish"))
+                                    "compile_evaluate", "chunks", "checkpoints", "logging",
+                                    "finish"))
   assert parts["restore"] == 0 and 0 < s["seconds_to_first_chunk"] < s["wall_seconds"]
   assert s["compile_cache"] == (JAX_CACHE_DIR or None)
   assert s["init_seconds"] == parts["compile_init"] + parts["init"]
