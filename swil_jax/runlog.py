@@ -444,14 +444,16 @@ class RunDir:
              action_size: int) -> None:
     """Waits for the checkpoint in flight (its error, DiskFull included, is raised before
     the policy and summary.json exist), saves the policy and writes summary.json with
-    `timing`'s breakdown (the policy's save counted as "finish"). The wait comes first
+    `timing`'s breakdown (the policy's save counted as "finish"; the summary's own write,
+    the last thing the run does, in none). The wait comes first
     because two orbax saves at once in one process (the background checkpoint and the
     policy) were seen to hang both."""
     with timing.part("checkpoints"):
       self.checkpointer.wait()
     with timing.part("finish"):
       self._save_policy(result, obs_size=obs_size, action_size=action_size)
-      self._write_summary(result, timing=timing, expert=expert)
+    # after the part has closed, so that summary.json's "finish" holds the policy's save
+    self._write_summary(result, timing=timing, expert=expert)
 
   def _save_policy(self, result: Any, *, obs_size: int, action_size: int) -> None:
     """policy/ (orbax) and policy.json."""
