@@ -140,7 +140,7 @@ TIME_PART_HELP = {
     "init": "running it",
     "restore": "reading the checkpoint of a resumed run",
     "compile_chunk": "compiling the chunk program",
-    "compile_evaluate": "compiling the evaluation program",
+    "compile_evaluate": "compiling the evaluation program (while the first chunk runs)",
     "chunks": "the chunks, on the device's timeline",
     "evaluations": "the evaluations, on the device's timeline",
     "checkpoints": "the host's share of checkpoints: the copy to host memory and waits for "

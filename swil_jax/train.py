@@ -15,7 +15,7 @@ import numbers
 import os
 import sys
 import time
-from typing import Any, NamedTuple, Optional, Sequence
+from typing import Any, Callable, NamedTuple, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -289,9 +289,11 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequen
     _claim_run_dir(out_dir, cfg, seeds=seeds, factors=factors, env_factors=env_factors,
                    cpu_devices=cpu_devices, resume=resume, lock=lock)
   prog = _build(cfg, layout, seeds=seeds, factors=factors, env_factors=env_factors)
-  # An abstract state (eval_shape: traced, not compiled): the memory check and the
-  # restore template.
-  abstract = jax.eval_shape(prog.pipe.init, prog.init_arg, prog.experts)
+  # The init program traced once (not compiled): its abstract output state is the memory
+  # check's and the restore's template, and the same trace is lowered and compiled for a
+  # fresh start.
+  traced_init = prog.pipe.init.trace(prog.init_arg, prog.experts)
+  abstract = traced_init.out_info
   check_memory(cfg, abstract, runs=runs, num_devices=prog.layout.num_devices,
                device=jax.devices()[0])
   run = (runlog.RunDir(out_dir, cfg=cfg, seeds=seeds, resume=resume, wandb=wandb, checked=True,
@@ -299,14 +301,13 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequen
                        cpu_devices=cpu_devices)
          if out_dir else None)
   timing.add("setup", time.perf_counter() - timing.start)
-  state, start_chunk, lines = _restore_or_init(prog, run, abstract, resume=resume,
+  state, start_chunk, lines = _restore_or_init(prog, run, traced_init, resume=resume,
                                                timing=timing)
   if run is not None:   # for the disk-full messages
     run.state_bytes = runlog.state_bytes(state)
   with timing.part("compile_chunk"):
     chunk_fn = prog.pipe.chunk.lower(state, prog.experts).compile()
-  with timing.part("compile_evaluate"):   # later calls of pipe.evaluate reuse this program
-    prog.pipe.evaluate.lower(state, _eval_keys(prog, 0)).compile()
+  # (the evaluation program is compiled by _run_chunks while the first chunk runs)
 
   state, returns, done = _run_chunks(prog, chunk_fn, state, lines, run, runs=runs,
                                      start_chunk=start_chunk, stop=stop,
@@ -401,16 +402,17 @@ def _build(cfg: TrainConfig, layout: sharding.Layout, *, seeds: int,
                   eval_keys, obs_size, action_size)
 
 
-def _restore_or_init(prog: _Program, run: Any, abstract: Any, *, resume: bool,
+def _restore_or_init(prog: _Program, run: Any, traced_init: Any, *, resume: bool,
                      timing: Any) -> tuple[LearnerState, int, list[dict]]:
   """(state, chunks already done, their metrics lines): the newest readable checkpoint of
   a resumed run (restoring runs no init program; killed before the first checkpoint: start
-  over), else `pipe.init`, compiled ahead of its call so that `timing` (a
-  runlog.TimeBreakdown) holds compile_init and init apart."""
+  over; `traced_init.out_info` is the restore's template), else `pipe.init`, its trace
+  `traced_init` compiled ahead of the call so that `timing` (a runlog.TimeBreakdown) holds
+  compile_init and init apart."""
   state, start_chunk, lines = None, 0, []
   if run is not None and resume:
     with timing.part("restore"):
-      restored = run.checkpointer.restore_latest(abstract)
+      restored = run.checkpointer.restore_latest(traced_init.out_info)
     if restored is None:
       lines = run.truncate_metrics(0)
     else:
@@ -426,7 +428,7 @@ def _restore_or_init(prog: _Program, run: Any, abstract: Any, *, resume: bool,
                    "env_steps": int(meta["env_steps"]) if restored else 0})
   if state is None:
     with timing.part("compile_init"):   # the call below reuses this program
-      prog.pipe.init.lower(prog.init_arg, prog.experts).compile()
+      traced_init.lower().compile()
     with timing.part("init"):
       state = prog.pipe.init(prog.init_arg, prog.experts)
       jax.block_until_ready(state)
@@ -485,14 +487,17 @@ class _InFlight(NamedTuple):
 
 
 def _dispatch(prog: _Program, chunk_fn: Any, state: LearnerState, chunk: int, *,
-              evaluate: bool, timing: Any) -> tuple[LearnerState, _InFlight]:
+              evaluate: bool, timing: Any,
+              after_chunk: Callable[[LearnerState], None]) -> tuple[LearnerState, _InFlight]:
   """Dispatches chunk `chunk` + 1 on `state` and, when `evaluate`, the evaluation of the
-  state it makes; waits for neither (JAX's asynchronous dispatch). The chunk donates its
-  input state: what the host reads of it later is in the returned _InFlight."""
+  state it makes; waits for neither (JAX's asynchronous dispatch). `after_chunk(state)`
+  runs on the host between the two, while the chunk runs. The chunk donates its input
+  state: what the host reads of it later is in the returned _InFlight."""
   timing.first_chunk()
   t = time.perf_counter()
   state, m = chunk_fn(state, prog.experts)
   steps = jnp.copy(state.env_steps)
+  after_chunk(state)
   returns, t_eval = None, None
   if evaluate:
     t_eval = time.perf_counter()
@@ -613,6 +618,17 @@ def _run_chunks(prog: _Program, chunk_fn: Any, state: LearnerState, lines: list[
     return (dispatched < sched.num_chunks and not stop.requested
             and (stop_after_chunks is None or dispatched < stop_after_chunks))
 
+  eval_compiled = False
+
+  def compile_evaluate(s: LearnerState) -> None:
+    """Compiles the evaluation program once, after the first chunk's dispatch: its compile
+    overlaps that chunk instead of delaying it (later calls of pipe.evaluate reuse it)."""
+    nonlocal eval_compiled
+    if not eval_compiled:
+      with timing.part("compile_evaluate"):
+        prog.pipe.evaluate.lower(s, _eval_keys(prog, 0)).compile()
+      eval_compiled = True
+
   flight: Optional[_InFlight] = None
   dispatched = start_chunk
   try:
@@ -625,7 +641,8 @@ def _run_chunks(prog: _Program, chunk_fn: Any, state: LearnerState, lines: list[
       evaluate = ((dispatched + 1) % sched.eval_every_chunks == 0
                   or dispatched + 1 == sched.num_chunks)
       state_box[0], new = _dispatch(prog, chunk_fn, state_box[0], dispatched,
-                                    evaluate=evaluate, timing=timing)
+                                    evaluate=evaluate, timing=timing,
+                                    after_chunk=compile_evaluate)
       dispatched += 1
       if flight is not None:
         log(flight)   # while the chunk just dispatched runs
