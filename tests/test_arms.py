@@ -306,6 +306,11 @@ def test_env_reward_arm_stores_the_env_reward_and_is_recorded(arms_run):
     assert np.std(np.asarray(data.reward[run, :size])) > 0
   last = full.metrics[-1]
   assert last["reward_mean_per_seed"][6] != last["reward_mean_per_seed"][0]
+  # the fraction of SAC's batch rewards > 0: none for the zeroed arm (runs 2, 3: reward 0),
+  # all for the env-reward arm (point_goal's reward exp(-d^2) > 0 near the rail's range)
+  pos = last["reward_pos_frac_per_seed"]
+  assert pos[2:4] == [0.0, 0.0], pos
+  assert all(0.0 <= p <= 1.0 for p in pos) and min(pos[6:8]) > 0.5, pos
   # the stored reward's across-env correlation with the env reward: 1 for the arm that
   # stores the env reward; the SWIL arm's is some other value in [-1, 1]
   corr = last["reward_env_corr_per_seed"]
