@@ -343,11 +343,13 @@ def jit_seed_sharded(p: Pipeline, mesh: Mesh) -> Pipeline:
 
 
 def _placing(fn: Callable, shardings: tuple) -> Callable:
-  """Wraps a jitted fn so host arguments are first made global arrays (multi-host)."""
+  """Wraps a jitted fn so host arguments are first made global arrays (multi-host); its
+  `lower` and `trace` are the jitted fn's."""
   def call(*args):
     args = tuple(a if s is None else put(a, s) for a, s in zip(args, shardings))
     return fn(*args)
   call.lower = lambda *args: fn.lower(*args)
+  call.trace = lambda *args: fn.trace(*args)
   return call
 
 
