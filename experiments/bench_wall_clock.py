@@ -10,9 +10,9 @@ or preset's defaults unless --steps sets total_steps (the humanoid default: 1M e
 eval every 50k, a checkpoint every 100k). It records the process's wall time, the run's
 own `wall_seconds`, `time_breakdown` and `seconds_to_first_chunk` (summary.json,
 swil_jax/runlog.py: TimeBreakdown), and the share of the post-compile wall in chunks:
-chunks / (wall_seconds - seconds_to_first_chunk). All runs of one invocation share a
-persistent compilation cache that starts empty (--compile-cache, default a fresh
-temporary directory), so a run's first copy compiles; with --repeat a second identical
+chunks / (wall_seconds less the setup, compile and init parts), `post_compile_share`. All
+runs of one invocation share a persistent compilation cache that starts empty
+(--compile-cache, default a fresh temporary directory), so a run's first copy compiles; with --repeat a second identical
 run follows, and `first_chunk_speedup` is the first copy's seconds_to_first_chunk over the
 second's. A run killed by --time-limit is recorded with `timed_out` and what its run
 directory holds. --sigterm-at S adds a run stopped by SIGTERM S seconds after its start
@@ -46,12 +46,22 @@ else:             # python experiments/bench_wall_clock.py: Python imports from 
 ROOT = Path(__file__).resolve().parent.parent
 
 
+# The parts of a run's wall that are not its training: building, compiling and the first
+# state (swil_jax/runlog.py: TIME_PARTS). The evaluation program compiles while the first
+# chunk runs, after the first chunk's dispatch, so the time to the first chunk alone does
+# not hold every compile.
+SETUP_PARTS = ("setup", "compile_init", "init", "restore", "compile_chunk", "compile_evaluate")
+
+
 def post_compile_share(summary: dict) -> Optional[float]:
-  """Chunks' seconds over the wall after the first chunk's dispatch (None if unknown)."""
-  first, wall = summary.get("seconds_to_first_chunk"), summary.get("wall_seconds")
-  if first is None or wall is None or wall <= first:
+  """The chunks' seconds over the wall less every SETUP_PARTS second (None if unknown): the
+  share of the training wall that the device spends in chunks (what evaluations,
+  checkpoints and logging take is the rest)."""
+  parts, wall = summary.get("time_breakdown"), summary.get("wall_seconds")
+  if not parts or wall is None:
     return None
-  return summary["time_breakdown"]["chunks"] / (wall - first)
+  rest = wall - sum(parts.get(k, 0.0) for k in SETUP_PARTS)
+  return parts["chunks"] / rest if rest > 0 else None
 
 
 def run_once(args: list[str], *, work: Path, cache: str, time_limit: float,
