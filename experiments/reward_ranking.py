@@ -151,18 +151,16 @@ def main() -> None:
     groups[name] = jax.tree.map(lambda *v: jnp.concatenate(v), *parts)
   groups["random"] = collect(None, jax.random.fold_in(key, 999))
   demo_dir = str(demos_lib.DATA_DIR / env_name)
-  base = common.variant_config(env_name, variants[0], "swil", argparse.Namespace(
-      backend=info.env.backend, steps=100_000, eval_every=50_000, seed=a.seed, utd=1.0,
-      num_envs=a.envs, hidden=a.hidden))
-  expert = demos_lib.load_expert(base, info.obs_size, info.action_size)
+  # the check's budget fields that variant_config reads (only the reward's fields matter here)
+  budget = argparse.Namespace(backend=info.env.backend, steps=100_000, eval_every=50_000,
+                              seed=a.seed, utd=1.0, num_envs=a.envs, hidden=a.hidden)
+  configs = {v: common.variant_config(env_name, v, "swil", budget) for v in variants}
+  expert = demos_lib.load_expert(configs[variants[0]], info.obs_size, info.action_size)
   demo = jax.tree.map(jnp.asarray, expert.transitions)
   out = {"env": env_name, "run": str(a.run), "groups": groups_spec,
          "behaviour": {name: behaviour(t, vel) for name, t in {**groups, "demos": demo}.items()},
          "variants": {}}
-  for v in variants:
-    cfg = common.variant_config(env_name, v, "swil", argparse.Namespace(
-        backend=info.env.backend, steps=100_000, eval_every=50_000, seed=a.seed, utd=1.0,
-        num_envs=a.envs, hidden=a.hidden))
+  for v, cfg in configs.items():
     out["variants"][v] = rank(cfg, groups, demo, updates=a.updates, seed=a.seed)
     row = out["variants"][v]
     print(v, " ".join(f"{g}={row[g]['mean']:.3g}" for g in (*groups, "demos")), flush=True)
