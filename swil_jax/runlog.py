@@ -146,7 +146,7 @@ TIME_PART_HELP = {
     "checkpoints": "the host's share of checkpoints: the copy to host memory and waits for "
                    "a background write",
     "logging": "metrics lines, TensorBoard, events, the progress bar",
-    "finish": "saving the policy and the summary",
+    "finish": "saving the policy (summary.json, written last, is in no part)",
 }
 # The keys of a metrics line that are wall-clock measurements (they differ between two runs
 # of one program).
