@@ -2,8 +2,8 @@
 
 `build_parser` makes one flag per config field (`--section.field VALUE`, documented by
 `configdocs.flag_docs`, the fields' metadata) plus the run flags (--seeds, --out, --resume,
-...); `config_from_args` resolves them with `presets.resolve` (defaults < --preset <
---config < flags, then the env preset of the final env for the fields left none), the one
+...); `config_from_args` resolves them with `presets.resolve` (defaults < the final env's
+preset < --preset < --config < flags), the one
 resolution train() and experiments/ share; `main` turns every config, demo and checkpoint error into one line `error: ...` (exit 2)
 and calls `train.train` (exit codes: docs/cluster.md). docs/architecture.md, "The CLI".
 """
@@ -88,11 +88,10 @@ def build_parser() -> argparse.ArgumentParser:
       formatter_class=_HelpFormatter,
       description="Train SWIL (or a baseline) on a Brax env; every config field is a flag "
                   "(--section.field VALUE; tuples comma-separated; booleans true/false). "
-                  "Precedence: defaults < --preset < --config < flags, then a field left "
-                  "none (num_envs) takes the env preset's value of the final env "
-                  "(swil_jax/presets.py: ENV_PRESETS); train() resolves a TrainConfig the "
-                  "same way. The defaults shown are the dataclasses' (swil_jax/config.py), "
-                  "which --preset changes in part.")
+                  "Precedence: defaults < the env preset of the final env "
+                  "(swil_jax/presets.py: ENV_PRESETS) < --preset < --config < flags. The "
+                  "defaults shown are the dataclasses' (swil_jax/config.py), which the env "
+                  "preset and --preset change in part.")
   for doc in configdocs.flag_docs():   # short flags: --env, --backend
     if doc.alias:
       p.add_argument("--" + doc.alias, dest=doc.name, default=argparse.SUPPRESS,

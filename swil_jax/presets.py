@@ -1,17 +1,25 @@
 """The presets and the one config resolution of a run: `resolve`, `with_env_defaults`.
 
 Two tables, kept apart:
-  ENV_PRESETS  per env, the values of the fields whose default is None, "the env's"
-               (num_envs): `with_env_defaults` fills such a field from the preset of the
-               config's own env name (ENV_FALLBACK for an env without one). train() runs it
-               first, so `train(TrainConfig(env=EnvConfig(name="walker2d")))` and `python -m
-               swil_jax.train --env walker2d` are the same run with the same config.json.
+  ENV_PRESETS  per env, nested config overrides: the configuration that env's own checks
+               support (docs/imitation_check.md). Two kinds of field in it:
+               - a field whose dataclass default is None, "the env's" (num_envs):
+                 `with_env_defaults` fills it from the preset of the config's own env name
+                 (ENV_FALLBACK for an env without one) wherever a TrainConfig comes from;
+                 train() runs it first.
+               - any other field (the replay, SAC's, the projection net's, the reward's):
+                 `resolve` puts the env preset under everything else, so --preset, --config
+                 and flags override it. A TrainConfig built by hand keeps the dataclass
+                 defaults there: `train(presets.resolve(env="humanoid"))` is the run of
+                 `python -m swil_jax.train --env humanoid`, `train(TrainConfig(env=
+                 EnvConfig(name="humanoid")))` that of the dataclass defaults on humanoid
+                 (with the env's num_envs).
   PRESETS      the named presets (`--preset NAME`): nested dicts of config overrides.
 
 `resolve` builds a TrainConfig as the CLI (swil_jax/cli.py), probe.py and experiments/ do:
-the dataclass defaults < PRESETS[preset] < a JSON config file < overrides (the CLI's
-flags; `env=` is one of them, env.name), then `with_env_defaults`. Every key is a
-`config.TrainConfig` field: `config.config_from_dict` refuses any other.
+the dataclass defaults < ENV_PRESETS[final env] < PRESETS[preset] < a JSON config file <
+overrides (the CLI's flags; `env=` is one of them, env.name), then `with_env_defaults`.
+Every key is a `config.TrainConfig` field: `config.config_from_dict` refuses any other.
 """
 import dataclasses
 import json
@@ -77,13 +85,34 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
+def env_preset(env: str) -> dict[str, Any]:
+  """The nested overrides of `env`'s preset: ENV_FALLBACK, then ENV_PRESETS[env] over it."""
+  return config.merge(ENV_FALLBACK, ENV_PRESETS.get(env, {}))
+
+
+def _none_fields(values: Mapping[str, Any]) -> dict[str, Any]:
+  """The top-level entries of `values` whose TrainConfig default is None (num_envs)."""
+  default = TrainConfig()
+  return {k: v for k, v in values.items()
+          if not isinstance(v, dict) and getattr(default, k) is None}
+
+
 def with_env_defaults(cfg: TrainConfig) -> TrainConfig:
   """`cfg` with every top-level field left None that an env preset sets (num_envs) taken
   from ENV_PRESETS[cfg.env.name], else ENV_FALLBACK; a field given a value keeps it. The
-  same config whatever path built it: train() and `validation.validate` call this first."""
-  values = {**ENV_FALLBACK, **ENV_PRESETS.get(cfg.env.name, {})}
+  same fill whatever path built the config: train() and `validation.validate` call this
+  first. (The env preset's other fields are `resolve`'s lowest layer.)"""
+  values = _none_fields(env_preset(cfg.env.name))
   changes = {k: v for k, v in values.items() if getattr(cfg, k) is None}
   return dataclasses.replace(cfg, **changes) if changes else cfg
+
+
+def _flat(d: Mapping[str, Any], prefix: str = "") -> list[str]:
+  """`d`'s leaves as "dotted.key=value" strings, for messages."""
+  out = []
+  for k, v in d.items():
+    out += _flat(v, f"{prefix}{k}.") if isinstance(v, dict) else [f"{prefix}{k}={v}"]
+  return out
 
 
 def named_preset(name: str) -> dict[str, Any]:
@@ -93,7 +122,7 @@ def named_preset(name: str) -> dict[str, Any]:
     return PRESETS[name]
   valid = ", ".join(PRESETS)
   if name in config.ENV_NAMES:
-    values = ", ".join(f"{k}={v}" for k, v in ENV_PRESETS.get(name, ENV_FALLBACK).items())
+    values = ", ".join(_flat(env_preset(name)))
     raise ConfigError(f"--preset {name!r} is an env, not a preset: choose it with --env {name} "
                       f"(its env preset, {values}, then applies by itself); valid presets: "
                       f"{valid}")
@@ -116,11 +145,12 @@ def read_config_file(path: str) -> dict[str, Any]:
 def resolve(*, env: Optional[str] = None, preset: Optional[str] = None,
             config_file: Optional[str] = None, overrides: Optional[Mapping[str, Any]] = None
             ) -> TrainConfig:
-  """The run's TrainConfig: the dataclass defaults < PRESETS[preset] < the JSON
-  `config_file` < `overrides` (nested dicts, e.g. {"sac": {"batch_size": 64}}; `env` sets
-  env.name among them, as the CLI's --env does), then `with_env_defaults` (the env preset of
-  the resulting env name). ConfigError for an unknown preset (an env name included),
-  an unreadable file or an unknown key."""
+  """The run's TrainConfig: the dataclass defaults < ENV_PRESETS[env] < PRESETS[preset] <
+  the JSON `config_file` < `overrides` (nested dicts, e.g. {"sac": {"batch_size": 64}};
+  `env` sets env.name among them, as the CLI's --env does), where env is the env name the
+  layers above it give (so `--preset probe` runs point_goal with no env preset but its own
+  fallback), then `with_env_defaults`. ConfigError for an unknown preset (an env name
+  included), an unreadable file or an unknown key."""
   merged: dict[str, Any] = {}
   if preset is not None:
     merged = config.merge(merged, named_preset(preset))
@@ -129,4 +159,7 @@ def resolve(*, env: Optional[str] = None, preset: Optional[str] = None,
   merged = config.merge(merged, dict(overrides or {}))
   if env is not None:
     merged = config.merge(merged, {"env": {"name": env}})
-  return with_env_defaults(config.config_from_dict(merged))
+  name = merged.get("env", {}).get("name", config.EnvConfig().name)
+  if not isinstance(name, str):
+    raise ConfigError(f"env.name must be a string, got {name!r}")
+  return with_env_defaults(config.config_from_dict(config.merge(env_preset(name), merged)))

@@ -213,9 +213,10 @@ def train(cfg: TrainConfig, *, seeds: int = 1, reward_factors: Optional[Sequence
   """Trains `seeds` seeds of `cfg` in one vmapped program.
 
   Args:
-    cfg: the run's configuration; a field left None (num_envs) first takes the value of
-      the env preset of cfg.env.name (`presets.with_env_defaults`), as the CLI's config does,
-      and config.json records the filled config.
+    cfg: the run's configuration, run as given, except that a field left None (num_envs)
+      first takes the value of the env preset of cfg.env.name (`presets.with_env_defaults`);
+      config.json records the filled config. The CLI's config of an env, its env preset's
+      other fields included, is `presets.resolve(env=NAME)`.
     seeds: number of seeds vmapped together; seed i of the sweep is seed cfg.seed + i
       (the same as a single run with that seed).
     reward_factors: "arms" in the same program (an algorithm whose learner takes them:

@@ -74,18 +74,48 @@ def test_preset_that_is_an_env_is_refused(argv, message, monkeypatch, capsys):
 
 
 def test_env_presets_and_named_presets_are_apart():
-  """No name in both tables; every field an env preset sets defaults to None ("the env's")
-  and its help names each env preset's value."""
+  """No name in both tables; every top-level plain field of an env preset defaults to None
+  ("the env's") and its help names each env preset's value; every preset is a valid
+  config on its own."""
   assert not set(presets.ENV_PRESETS) & set(presets.PRESETS)
   assert set(presets.ENV_PRESETS) <= set(config.ENV_NAMES)
   default = TrainConfig()
   help_of = {f.name: f.metadata.get("help", "") for f in dataclasses.fields(TrainConfig)}
   for values in [presets.ENV_FALLBACK, *presets.ENV_PRESETS.values()]:
-    for field in values:
-      assert getattr(default, field) is None, field
-  for env, values in presets.ENV_PRESETS.items():
     for field, value in values.items():
-      assert f"{value} for" in help_of[field] and env in help_of[field], (env, field)
+      if not isinstance(value, dict):
+        assert getattr(default, field) is None, field
+  for env, values in presets.ENV_PRESETS.items():
+    assert config.config_from_dict(presets.env_preset(env)).env.name == "hopper"
+    for field, value in values.items():
+      if not isinstance(value, dict):
+        assert f"{value} for" in help_of[field] and env in help_of[field], (env, field)
+
+
+def test_nested_env_preset_is_the_lowest_layer(monkeypatch):
+  """An env preset's nested fields reach the CLI's config of that env, under every other
+  layer (a flag that names the dataclass default wins too), whichever layer names the env;
+  another env and a TrainConfig built by hand do not get them."""
+  monkeypatch.setitem(presets.ENV_PRESETS, "walker2d", {
+      "num_envs": 128, "buffer_size": 5000, "reward": {"form": "potential"},
+      "disc": {"bounded": False}})
+  cfg = presets.resolve(env="walker2d")
+  assert (cfg.num_envs, cfg.buffer_size, cfg.reward.form, cfg.disc.bounded) == (
+      128, 5000, "potential", False)
+  ns = cli.build_parser().parse_args(["--env", "walker2d", "--reward.form", "replacement"])
+  cfg = cli.config_from_args(ns)
+  assert (cfg.reward.form, cfg.buffer_size, cfg.disc.bounded) == ("replacement", 5000, False)
+  cfg = presets.resolve(env="walker2d", preset="authors")   # authors: bounded, form unset
+  assert (cfg.reward.form, cfg.disc.bounded, cfg.reward.relabel) == ("potential", True, False)
+  cfg = presets.resolve(preset="cpu", overrides={"env": {"name": "walker2d"}})
+  assert (cfg.num_envs, cfg.buffer_size, cfg.reward.form) == (16, 100_000, "potential")
+  assert presets.resolve(env="hopper").reward.form == "replacement"
+  by_hand = presets.with_env_defaults(TrainConfig(env=config.EnvConfig(name="walker2d")))
+  assert (by_hand.num_envs, by_hand.reward.form, by_hand.buffer_size) == (
+      128, "replacement", 1_000_000)
+  with pytest.raises(ConfigError, match="its env preset, num_envs=128, buffer_size=5000, "
+                                        "reward.form=potential, disc.bounded=False"):
+    presets.named_preset("walker2d")
 
 
 def test_resolve_precedence_and_env_defaults(tmp_path):
