@@ -128,6 +128,24 @@ def run_once(args: list[str], *, work: Path, cache: str, time_limit: float,
   return record
 
 
+def keep_record(run: Path, keep: Optional[str], label: str) -> None:
+  """Copies the run directory's record (RECORD_FILES and policy/) to keep/label, if keep."""
+  if not keep:
+    return
+  dest = Path(keep) / label
+  shutil.rmtree(dest, ignore_errors=True)
+  dest.mkdir(parents=True)
+  for name in RECORD_FILES:
+    if (run / name).exists():
+      shutil.copy2(run / name, dest / name)
+  if (run / "policy").is_dir():
+    shutil.copytree(run / "policy", dest / "policy")
+
+
+# What --keep copies of a run directory besides policy/ (checkpoints stay behind: GBs).
+RECORD_FILES = ("config.json", "metrics.jsonl", "events.jsonl", "summary.json")
+
+
 def _key(r: dict) -> tuple:
   """The settings of a run: runs of other invocations with other settings are kept."""
   return (r.get("command"), r.get("copy"), r.get("device"))
@@ -163,6 +181,9 @@ def main(argv: Optional[list[str]] = None) -> None:
                       "gpu when nvidia-smi lists one)")
   p.add_argument("--out", default=str(ROOT / "experiments" / "results"),
                  help="directory of the result file")
+  p.add_argument("--keep", default=None, metavar="DIR",
+                 help="copy each run's record (config.json, metrics.jsonl, events.jsonl, "
+                      "summary.json, policy/; not its checkpoints) to DIR/seeds<N>-<copy>")
   p.add_argument("extra", nargs="*", help="more CLI flags for every run (after --)")
   a = p.parse_args(argv)
   device = a.device or ("gpu" if shutil.which("nvidia-smi") and subprocess.run(
@@ -184,6 +205,7 @@ def main(argv: Optional[list[str]] = None) -> None:
       r = run_once([*base, f"--seeds={seeds}"], work=work, cache=cache,
                    time_limit=a.time_limit)
       r["copy"] = copy   # 1: compiles (unless the cache already held it); 2: the same again
+      keep_record(work / "run", a.keep, f"seeds{seeds}-{copy}")
       copies.append(r)
       runs.append(r)
       if len(copies) == 2 and all(c.get("seconds_to_first_chunk") for c in copies):
@@ -197,6 +219,8 @@ def main(argv: Optional[list[str]] = None) -> None:
                        time_limit=a.time_limit, sigterm_at=a.sigterm_at),
               run_once([], work=work, cache=cache, time_limit=a.time_limit, resume=True)):
       r["copy"] = "sigterm" if "sigterm_at" in r else "resumed"
+      if r["copy"] == "resumed":   # both ran in one directory: it holds the resumed run
+        keep_record(work / "run", a.keep, f"seeds{seeds}-resumed")
       runs.append(r)
       write(path, runs, extra)
   shutil.rmtree(work, ignore_errors=True)
