@@ -399,6 +399,15 @@ CHECK_UTD, CHECK_HIDDEN = 1.0, 64
 # The variant whose three-arm run is THE imitation check (unsuffixed JSON/PNG): the one
 # that came closest to passing in experiments/results/imitation_ablation.md.
 CHECK_VARIANT = "authors-unit-weight-relabel-spectral-norm"
+# The variant whose checks an env preset holds (presets.ENV_PRESETS[env]: its SWIL and SAC
+# fields are that variant's; tests/test_experiments.py checks it): `--env humanoid` runs
+# what humanoid's GPU checks of it ran.
+ENV_PRESET_VARIANTS = {"humanoid": "defaults-potential-std-nf"}
+
+
+def env_variant(env: str) -> str:
+  """The variant `env`'s preset holds: ENV_PRESET_VARIANTS[env], else the defaults'."""
+  return ENV_PRESET_VARIANTS.get(env, CHECK_VARIANT)
 
 
 def variant_config(env: str, variant: str, arm: str, a: argparse.Namespace):

@@ -399,8 +399,8 @@ class TrainConfig:
   # None: the env preset's value (swil_jax/presets.py: ENV_PRESETS), filled in by
   # presets.with_env_defaults, which train() runs first.
   num_envs: Optional[int] = _opt(None, "parallel envs; none: the env's own (128 for ant, "
-                                 "halfcheetah, hopper, humanoid, walker2d; 1 for the "
-                                 "others)", minimum=1)
+                                 "halfcheetah, hopper, walker2d; 16 for humanoid; 1 for "
+                                 "the others)", minimum=1)
   total_steps: int = _opt(1_000_000, "env steps (all envs together), prefill included",
                           minimum=1)
   utd_ratio: float = _opt(1.0, "SAC gradient updates per env step", exclusive_minimum=0.0)

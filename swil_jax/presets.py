@@ -33,7 +33,21 @@ from swil_jax.config import ConfigError, TrainConfig
 # weights, SAC batches relabelled with the current atoms and a spectrally normalized
 # projection net: docs/imitation_check.md), 128 parallel envs on MJX.
 ENV_PRESETS: dict[str, dict[str, Any]] = {
-    name: {"num_envs": 128} for name in ("ant", "halfcheetah", "hopper", "humanoid", "walker2d")}
+    name: {"num_envs": 128} for name in ("ant", "halfcheetah", "hopper", "walker2d")}
+# humanoid ends an episode at a fall, and SAC's soft reward r + alpha H (H ~ -17) makes an
+# early fall pay unless r is large and positive on the policy's own transitions. Eq. (5)
+# relabelled against atoms drawn from the same replay pays ~0.002 there: with the defaults
+# SWIL does what its zeroed control does (0.05-0.11 of the demos for 700k steps). The
+# Kantorovich potential (>= 0 on the policy's support, growing toward the demos) on an
+# unbounded slice measured in its own std, with the projection's inputs standardized by the
+# demos' statistics (244-dim observations up to 118), pays 2.6-3.9 per step, and SWIL
+# reaches 0.82 of the demos (mean of the last 5 evaluations to 909k env steps, 2 seeds) at
+# 16 envs with the 1M replay, 0.65 at 128 envs (5 seeds, evaluations swinging 0.03-0.95);
+# docs/imitation_check.md, "humanoid". The same reward as a shared default fails walker2d's
+# check (0.68: it walks at 0.6 of the demos' speed), so it is humanoid's alone.
+ENV_PRESETS["humanoid"] = {
+    "num_envs": 16, "buffer_size": 1_000_000, "disc": {"bounded": False},
+    "reward": {"form": "potential", "standardize": True, "normalize_features": True}}
 # The same fields for an env without an entry in ENV_PRESETS (the small test and probe envs).
 ENV_FALLBACK: dict[str, Any] = {"num_envs": 1}
 

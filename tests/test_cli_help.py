@@ -95,7 +95,7 @@ def test_help_lists_every_flag_with_its_meaning_values_and_default(capsys):
   assert "--backend {mjx,positional,generalized,spring} same as --env.backend" in text
   assert "--sac.alpha_lr FLOAT|none" in text and "--sac.policy_hidden INT,INT,..." in text
   assert ("--num_envs INT|none parallel envs; none: the env's own (128 for ant, halfcheetah, "
-          "hopper, humanoid, walker2d; 1 for the others) (default none; >= 1)") in text
+          "hopper, walker2d; 16 for humanoid; 1 for the others) (default none; >= 1)") in text
   assert "--sac.tau FLOAT Polyak rate of the target critics (default 0.005; in (0, 1])" in text
   assert "--learning_starts INT env steps of the prefill (prefill_actions) before learning " \
       "(default 5000; >= 0)" in text

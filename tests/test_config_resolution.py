@@ -74,21 +74,18 @@ def test_preset_that_is_an_env_is_refused(argv, message, monkeypatch, capsys):
 
 
 def test_env_presets_and_named_presets_are_apart():
-  """No name in both tables; every top-level plain field of an env preset defaults to None
-  ("the env's") and its help names each env preset's value; every preset is a valid
-  config on its own."""
+  """No name in both tables; the fallback sets only fields whose default is None ("the
+  env's"), and each such field's help names every env preset's value of it; every env
+  preset is a valid config on its own."""
   assert not set(presets.ENV_PRESETS) & set(presets.PRESETS)
   assert set(presets.ENV_PRESETS) <= set(config.ENV_NAMES)
   default = TrainConfig()
   help_of = {f.name: f.metadata.get("help", "") for f in dataclasses.fields(TrainConfig)}
-  for values in [presets.ENV_FALLBACK, *presets.ENV_PRESETS.values()]:
-    for field, value in values.items():
-      if not isinstance(value, dict):
-        assert getattr(default, field) is None, field
+  assert all(getattr(default, field) is None for field in presets.ENV_FALLBACK)
   for env, values in presets.ENV_PRESETS.items():
     assert config.config_from_dict(presets.env_preset(env)).env.name == "hopper"
     for field, value in values.items():
-      if not isinstance(value, dict):
+      if not isinstance(value, dict) and getattr(default, field) is None:
         assert f"{value} for" in help_of[field] and env in help_of[field], (env, field)
 
 

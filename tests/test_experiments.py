@@ -145,6 +145,55 @@ def test_the_check_variant_is_the_defaults():
   assert cfg.utd_ratio == defaults.utd_ratio
 
 
+def test_an_env_preset_holds_the_variant_its_checks_ran():
+  """`--env humanoid` (presets.resolve) has the SWIL and SAC settings of the variant that
+  humanoid's checks ran (common.env_variant); an env without its own keeps the defaults'."""
+  import argparse
+  from experiments import common
+  from swil_jax import presets
+  a = argparse.Namespace(backend="mjx", steps=300_000, eval_every=25_000, seed=0, utd=1.0,
+                         num_envs=None, hidden=None)
+  for env in ("humanoid", "hopper"):
+    cfg = common.variant_config(env, common.env_variant(env), "swil", a)
+    preset = presets.resolve(env=env)
+    assert (cfg.disc, cfg.reward) == (preset.disc, preset.reward), env
+    for field in ("alpha_lr", "policy_delay", "policy_lr", "q_lr", "discount", "tau"):
+      assert getattr(cfg.sac, field) == getattr(preset.sac, field), (env, field)
+  humanoid = presets.resolve(env="humanoid")
+  assert (humanoid.num_envs, humanoid.buffer_size, humanoid.reward.form,
+          humanoid.disc.bounded) == (16, 1_000_000, "potential", False)
+  assert presets.resolve(env="hopper").reward.form == "replacement"
+
+
+def test_run_curves_reads_arms_and_a_cut_run(tmp_path):
+  """experiments/run_curves.py: per arm (run a * seeds + j is arm a, seed j) the normalized
+  returns at each evaluation and the mean of the last n, from a run a time limit cut (no
+  summary.json)."""
+  import json
+  from experiments import run_curves
+  run = tmp_path / "run"
+  run.mkdir()
+  (run / "config.json").write_text(json.dumps({
+      "config": {"env": {"name": "hopper"}, "num_envs": 16, "algo": "swil"}, "seeds": 2,
+      "reward_factors": [1.0, 0.0]}))
+  lines = [{"env_steps": 100, "chunk_seconds": 1.5},
+           {"env_steps": 200, "chunk_seconds": 2.0,
+            "normalized_return_per_seed": [0.2, 0.4, 0.0, 0.1],
+            "train_episode_length_per_seed": [10, 20, 5, 6]},
+           {"env_steps": 300, "chunk_seconds": 2.5,
+            "normalized_return_per_seed": [0.6, 0.8, 0.1, 0.1]}]
+  (run / "metrics.jsonl").write_text("".join(json.dumps(m) + "\n" for m in lines))
+  out = tmp_path / "c.json"
+  run_curves.main([str(run), "--out", str(out), "--last", "2"])
+  r = json.loads(out.read_text())["runs"][0]
+  assert (r["env_steps_reached"], r["finished"], r["chunk_seconds"]) == (300, False, 6.0)
+  swil, zero = r["arms"]["swil"], r["arms"]["zero"]
+  assert [e["normalized_per_seed"] for e in swil["evaluations"]] == [[0.2, 0.4], [0.6, 0.8]]
+  assert swil["evaluations"][0]["train_episode_length"] == [10, 20]
+  assert swil["last_evals"]["mean_per_seed"] == [0.4, 0.6] and swil["last_evals"]["mean"] == 0.5
+  assert zero["last_evals"]["mean_per_seed"] == [0.05, 0.1]
+
+
 def test_a_replay_below_one_transition_is_refused_by_name():
   r = subprocess.run([sys.executable, "experiments/imitation_check.py", "--env", "hopper",
                       "--buffer", "0"], capture_output=True, text=True, cwd=ROOT)
