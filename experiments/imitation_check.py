@@ -521,8 +521,11 @@ def main() -> None:
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
   p.add_argument("--env", default="hopper")
   p.add_argument("--backend", default="mjx")
-  p.add_argument("--variants", default=common.CHECK_VARIANT,
-                 help=f"comma-separated: {', '.join(common.VARIANTS)}")
+  p.add_argument("--variants", default=None,
+                 help=f"comma-separated: {', '.join(common.VARIANTS)} (default: the variant "
+                      f"the env's preset holds, common.env_variant: {common.CHECK_VARIANT}, "
+                      f"the defaults, except "
+                      f"{', '.join(f'{e}: {v}' for e, v in common.ENV_PRESET_VARIANTS.items())})")
   p.add_argument("--arms", default="swil,zero,flipped,sac",
                  help="swil, its controls zero and flipped, the reference sac (SAC on the "
                       "env reward), scaled arms x<a>[/<b>]; all in one program")
@@ -568,7 +571,7 @@ def main() -> None:
     a.steps = common.ENV_STEPS.get(a.env, common.DEFAULT_STEPS)
   root = Path(a.results)
   cells = root / "imitation"
-  variants = a.variants.split(",")
+  variants = (a.variants or common.env_variant(a.env)).split(",")
   for v in variants:
     if v not in common.VARIANTS:
       p.error(f"unknown variant {v!r}; valid: {', '.join(common.VARIANTS)}")
