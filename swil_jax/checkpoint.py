@@ -151,6 +151,29 @@ def _spec(x: Any) -> list:
   return [np.dtype(x.dtype).name, list(x.shape)]
 
 
+def _split(tree: Any) -> tuple[list[tuple[str, Any]], dict[str, str], dict[str, list]]:
+  """[(name, leaf)] of the leaves with data (key leaves as their raw data), {name: key
+  impl} for PRNG key leaves, {name: [dtype, shape]} of the zero-size leaves."""
+  impls, empty, named = {}, {}, []
+  for i, x in enumerate(jax.tree.leaves(tree)):
+    if is_key(x):
+      impls[_name(i)] = str(jax.random.key_impl(x))
+      x = jax.random.key_data(x)
+    if x.size == 0:
+      empty[_name(i)] = _spec(x)
+    else:
+      named.append((_name(i), x))
+  return named, impls, empty
+
+
+def _host_copies(named: list[tuple[str, Any]]) -> dict[str, np.ndarray]:
+  """{name: host array}: one `jax.device_get` of all leaves (the transfers run together),
+  and where device_get may return memory someone else holds (`_may_alias`), a copy."""
+  host = jax.device_get([x for _, x in named])
+  return {name: np.array(h, copy=True) if _may_alias(x) else np.asarray(h)
+          for (name, x), h in zip(named, host)}
+
+
 def _to_saveable(tree: Any) -> tuple[dict[str, np.ndarray], dict[str, str], dict[str, list]]:
   """Flat {name: host array} of the leaves with data, {name: key impl} for PRNG key
   leaves, and {name: [dtype, shape]} of the zero-size leaves (kept out of the arrays).
@@ -161,20 +184,48 @@ def _to_saveable(tree: Any) -> tuple[dict[str, np.ndarray], dict[str, str], dict
   of them stays the state as it was when this returned, whatever later happens to the
   device buffers (a donating chunk reuses them).
   """
-  impls, empty, named, leaves = {}, {}, [], []
-  for i, x in enumerate(jax.tree.leaves(tree)):
-    if is_key(x):
-      impls[_name(i)] = str(jax.random.key_impl(x))
-      x = jax.random.key_data(x)
-    if x.size == 0:
-      empty[_name(i)] = _spec(x)
-    else:
-      named.append((_name(i), _may_alias(x)))
-      leaves.append(x)
-  host = jax.device_get(leaves)
-  arrays = {name: np.array(h, copy=True) if alias else np.asarray(h)
-            for (name, alias), h in zip(named, host)}
-  return arrays, impls, empty
+  named, impls, empty = _split(tree)
+  return _host_copies(named), impls, empty
+
+
+class _OnDevice:
+  """A state's leaves copied into fresh device buffers that only this object holds
+  (`Checkpointer.stage`): what a save writes, before its copy to host memory. `take`
+  hands them over once and drops them, so the device memory is freed as soon as the
+  background writer has copied them to the host."""
+
+  def __init__(self, named: list[tuple[str, Any]]):
+    self._named: Optional[list[tuple[str, Any]]] = named
+
+  def take(self) -> dict[str, np.ndarray]:
+    named, self._named = self._named, None
+    if named is None:
+      raise RuntimeError("a staged checkpoint was written twice")
+    return _host_copies(named)
+
+
+def _nbytes_per_device(named: list[tuple[str, Any]]) -> dict[Any, int]:
+  """Bytes each device holds of the leaves (a sharded leaf counts its shards)."""
+  out: dict[Any, int] = {}
+  for _, x in named:
+    if isinstance(x, jax.Array):
+      for shard in x.addressable_shards:
+        out[shard.device] = out.get(shard.device, 0) + shard.data.nbytes
+  return out
+
+
+def has_room_for_copy(named: list[tuple[str, Any]], *, headroom: float = 0.9) -> bool:
+  """Whether every device holding the leaves reports free memory (`memory_stats`) for a
+  second copy of its part within `headroom` of its limit; a device without memory
+  statistics (a CPU: host memory) counts as having room. A host (numpy) leaf needs none."""
+  for device, need in _nbytes_per_device(named).items():
+    stats = device.memory_stats() if hasattr(device, "memory_stats") else None
+    if not stats or "bytes_limit" not in stats:
+      continue
+    free = headroom * stats["bytes_limit"] - stats.get("bytes_in_use", 0)
+    if need > free:
+      return False
+  return True
 
 
 def _may_alias(x: Any) -> bool:
@@ -310,8 +361,28 @@ class Checkpointer:
       raise ValueError(f"meta key {_INTEGRITY!r} is reserved")
     return (*_to_saveable(state), dict(meta))
 
+  def stage(self, state: Any, meta: dict[str, Any]) -> tuple:
+    """What a save of `state` writes, as `snapshot` gives it, except that the leaves are
+    first copied into fresh device buffers (one on-device copy per leaf, dispatched
+    asynchronously: it returns before the copies finish) and go to host memory in the
+    background writer (`write_async`), while the device runs what the caller dispatches
+    next, a chunk that donates `state`'s buffers included (its launch waits for the
+    copies that read them). It takes a second copy of the state's device memory until the
+    writer has copied it out; a device without room for it (`has_room_for_copy`) gets
+    `snapshot`'s synchronous copy to host memory instead."""
+    self.wait()
+    if _INTEGRITY in meta:
+      raise ValueError(f"meta key {_INTEGRITY!r} is reserved")
+    named, impls, empty = _split(state)
+    if not has_room_for_copy(named):
+      return _host_copies(named), impls, empty, dict(meta)
+    copies = [(name, jax.numpy.copy(x) if isinstance(x, jax.Array) else np.array(x, copy=True))
+              for name, x in named]
+    return _OnDevice(copies), impls, empty, dict(meta)
+
   def write_async(self, step: int, snapshot: tuple) -> None:
-    """`save_async`'s second half: writes a `snapshot` as step `step` in the background."""
+    """`save_async`'s second half: writes a `snapshot` (or a `stage`) as step `step` in
+    the background."""
     self.wait()
     self.in_flight_step = step
     self._in_flight = self._writer.submit(self._write, step, *snapshot)
@@ -328,10 +399,13 @@ class Checkpointer:
     if self._in_flight is not None and self._in_flight.done():
       self.wait()
 
-  def _write(self, step: int, arrays: dict[str, np.ndarray], impls: dict[str, str],
+  def _write(self, step: int, arrays: Any, impls: dict[str, str],
              empty: dict[str, list], meta: dict[str, Any]) -> None:
-    """Writes step `step` of host arrays and returns once it is renamed into place; on an
-    error the half-written step is removed (DiskFull for a full disk)."""
+    """Writes step `step` of host arrays (or of a stage's device copies, copied to host
+    memory first) and returns once it is renamed into place; on an error the half-written
+    step is removed (DiskFull for a full disk)."""
+    if isinstance(arrays, _OnDevice):
+      arrays = arrays.take()
     integrity = {"crc32": {k: _crc(v) for k, v in arrays.items()}, "key_impls": impls,
                  "empty": empty, "num_leaves": len(arrays) + len(empty)}
     args = ocp.args.Composite(state=ocp.args.StandardSave(arrays),

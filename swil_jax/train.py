@@ -576,9 +576,10 @@ def _run_chunks(prog: _Program, chunk_fn: Any, state: LearnerState, lines: list[
   seeds)): one wait per chunk. A bad chunk c is found while c + 1 runs; nothing is logged
   or checkpointed for either, as the synchronous loop does for c alone. A chunk whose
   boundary is checkpointed is logged before the next is dispatched, since that one takes
-  (donates) the state: its line is written, then the state is copied to host memory and
-  written in the background (`checkpoint.Checkpointer.save_async`) while the next chunks
-  run. A stop signal ends the loop at the boundary of the last chunk dispatched. The
+  (donates) the state: the state is copied on the device (`checkpoint.Checkpointer.stage`;
+  to host memory at once where the device lacks room for a second copy), its line is
+  written, and the copy goes to host memory and disk in the background while the next
+  chunks run. A stop signal ends the loop at the boundary of the last chunk dispatched. The
   evaluation keys and programs are those of a loop that waits for each chunk, so the
   metrics lines are the same numbers. Returns (state, last eval returns or None, chunks
   done); on an error the save in flight is waited for (its own error dropped).
@@ -599,8 +600,8 @@ def _run_chunks(prog: _Program, chunk_fn: Any, state: LearnerState, lines: list[
     if saves:   # nothing else is in flight: state_box holds this chunk's state
       t = time.perf_counter()
       with timing.part("checkpoints"):
-        snapshot = run.checkpointer.snapshot(state_box[0], {"chunk": f.chunk,
-                                                            "env_steps": line["env_steps"]})
+        snapshot = run.checkpointer.stage(state_box[0], {"chunk": f.chunk,
+                                                         "env_steps": line["env_steps"]})
       line["checkpoint_seconds"] = time.perf_counter() - t
     with timing.part("logging"):
       if run is not None:

@@ -203,6 +203,45 @@ def test_async_save_holds_the_state_of_its_call_through_a_donating_update(tmp_pa
   c.close()
 
 
+@pytest.mark.parametrize("room", [True, False])
+def test_staged_save_holds_the_state_of_its_call_through_a_donating_update(tmp_path,
+                                                                           monkeypatch, room):
+  """stage() copies the state on the device (or, without room for a second copy, to host
+  memory) before it returns: a donating update of the very arrays dispatched right after
+  it (the next chunk) does not reach the checkpoint that write_async then writes, and the
+  device copies are dropped once written."""
+  monkeypatch.setattr(ckpt_lib, "has_room_for_copy", lambda named: room)
+  c = ckpt_lib.Checkpointer(str(tmp_path / "ck"), keep=2)
+  state = jax.tree.map(jnp.copy, _state())
+  staged = c.stage(state, {"chunk": 1})
+  assert isinstance(staged[0], ckpt_lib._OnDevice) == room
+  bump = jax.jit(lambda s: jax.tree.map(lambda x: x if ckpt_lib.is_key(x) else x + 1, s),
+                 donate_argnums=0)
+  bumped = bump(state)
+  c.write_async(1, staged)
+  c.wait()
+  assert c.steps() == [1]
+  _assert_same(c.restore_latest(_state(9.0))[1], _state())
+  np.testing.assert_array_equal(np.asarray(bumped["params"]["w"]), np.arange(1000) + 1)
+  if room:
+    with pytest.raises(RuntimeError, match="written twice"):
+      staged[0].take()
+  c.close()
+
+
+def test_room_for_a_second_copy_reads_the_devices_memory_statistics(monkeypatch):
+  """A device whose memory_stats leave less than the state's bytes free (within 90% of its
+  limit) has no room; one without statistics (a CPU) has."""
+  x = jnp.zeros(1000, jnp.float32)   # 4000 bytes on the one CPU device
+  named = [("a", x)]
+  assert ckpt_lib.has_room_for_copy(named)
+  device = x.sharding.device_set.pop()
+  for limit, in_use, room in ((10_000, 4_000, True), (10_000, 6_000, False)):
+    monkeypatch.setattr(type(device), "memory_stats",
+                        lambda self, l=limit, u=in_use: {"bytes_limit": l, "bytes_in_use": u})
+    assert ckpt_lib.has_room_for_copy(named) == room, (limit, in_use)
+
+
 def test_async_save_whose_write_fails_leaves_the_previous_checkpoint_restorable(tmp_path,
                                                                                monkeypatch):
   """A background write that fails half-way (files of step 2 already in its tmp directory):
