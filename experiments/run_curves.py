@@ -67,7 +67,12 @@ def run_curves(run_dir: Path, last: int) -> dict:
          "env_steps_reached": lines[-1]["env_steps"] if lines else 0,
          "finished": (run_dir / "summary.json").exists(),
          "chunk_seconds": round(sum(m.get("chunk_seconds", 0.0) for m in lines), 1)}
-  arms = plot.run_arms(run_dir) or [(cfg.get("algo", "run"), slice(None))]
+  arms = plot.run_arms(run_dir)
+  width = next((len(m[plot.NORMALIZED_KEY]) for m in lines if plot.NORMALIZED_KEY in m), None)
+  if not arms or (width is not None and width != len(arms) * stored.get("seeds", 1)):
+    # no arms, or one arm's copy of an arms program (imitation_check keeps each arm's
+    # lines apart under the program's config.json): its lists are this run's seeds
+    arms = [(cfg.get("algo", "run"), slice(None))]
   out["arms"] = {name: arm_curves(lines, arm, last) for name, arm in arms}
   return out
 

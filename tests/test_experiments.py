@@ -192,6 +192,12 @@ def test_run_curves_reads_arms_and_a_cut_run(tmp_path):
   assert swil["evaluations"][0]["train_episode_length"] == [10, 20]
   assert swil["last_evals"]["mean_per_seed"] == [0.4, 0.6] and swil["last_evals"]["mean"] == 0.5
   assert zero["last_evals"]["mean_per_seed"] == [0.05, 0.1]
+  # one arm's copy (its lines hold its own seeds) under the program's config.json
+  (run / "metrics.jsonl").write_text(json.dumps(
+      {"env_steps": 300, "normalized_return_per_seed": [0.6, 0.8]}) + "\n")
+  run_curves.main([str(run), "--out", str(out)])
+  arms = json.loads(out.read_text())["runs"][0]["arms"]
+  assert list(arms) == ["swil"] and arms["swil"]["last_evals"]["mean_per_seed"] == [0.6, 0.8]
 
 
 def test_a_replay_below_one_transition_is_refused_by_name():
