@@ -171,6 +171,26 @@ def cells(rels: list, data: str, run: str, verdict: str) -> Callable[[], list]:
   return render
 
 
+def cut_run(rel: str, run_name: str, run: str, verdict: str, command: str,
+            commit: str) -> Callable[[], list]:
+  """One run of a run_curves.py JSON (`rel`): a run a time limit cut before its end, so
+  its mean over the last evaluations stands in for a final one; its command and commit
+  given here (a cut run leaves no cell with its provenance)."""
+  def render() -> list:
+    r = next(x for x in _load(rel)["runs"] if x["run"] == run_name)
+    (arm, c), = r["arms"].items()
+    tail, final = c["last_evals"], c["evaluations"][-1]
+    result = (f"mean of the last {tail['n']} evals ({tail['env_steps'][0] // 1000}k-"
+              f"{tail['env_steps'][-1] // 1000}k): {per_seed(tail['mean_per_seed'])}; at "
+              f"{final['env_steps'] // 1000}k: {per_seed(final['normalized_per_seed'])}")
+    budget = (f"{r['seeds']} seeds, {r['num_envs']} envs, replay "
+              f"{r['buffer_size'] // 1000}k, cut at {r['env_steps_reached'] // 1000}k of "
+              f"{r['total_steps'] // 1000}k env steps")
+    return _row(r["env"], f"{run}: {budget}", result, verdict, command,
+                device_text(r["device"]), commit, rel)
+  return render
+
+
 def baseline(rel: str) -> Callable[[], list]:
   """An imitation_check.py baseline cell (`--variants baseline-ALGO --arms swil`)."""
   def render() -> list:
@@ -243,6 +263,19 @@ ROWS: list[Callable[[], list]] = [
            for a in ("swil", "zero", "sac")],
           "imitation/humanoid_authors-unit-weight_{swil,zero,sac}_utd1-60k-h64.json",
           "SWIL (variant `authors-unit-weight`), zeroed and SAC in one program", "no bar (no flipped arm)"),
+    cut_run("humanoid_potential_curves_gpu.json",
+            "humanoid_defaults-potential-std-nf_swil_utd1-1000k-e16-b1000k",
+            "SWIL with humanoid's preset (variant `defaults-potential-std-nf`), SWIL's arm "
+            "alone, UTD 1, SAC nets 256x256",
+            "no bar (no controls or SAC in this program; in a 500k program at 16 envs: "
+            "zeroed 0.05 / 0.01, SAC 0.82 / 0.86)",
+            "ENV=humanoid HIDDEN=256 STEPS=1000000 SEEDS=2 EVAL_EVERY=100000 BUFFER=1000000 "
+            "ARMS=swil bash experiments/gpu_session.sh imitation defaults-potential-std-nf",
+            "316c40a"),
+    cut_run("humanoid_potential_curves_gpu.json",
+            "humanoid_cli-potential-std-nf_seeds5_1000k-e128-b1000k",
+            "SWIL with humanoid's preset reward at 128 envs, the CLI", "no bar (SWIL alone)",
+            "python -m swil_jax.train --env humanoid --seeds 5 --num_envs 128", "a386999"),
     *[baseline(f"imitation/hopper_baseline-{algo}_swil_utd1-300k-h64.json")
       for algo in ("dac", "gail-sn", "gail", "gail-ppo", "pwil", "bc", "airl")],
     baseline("imitation/ant_baseline-dac_swil_utd1-300k-h64.json"),
