@@ -1,7 +1,7 @@
 """Eval-return curves of run directories, as a PNG.
 
     python -m swil_jax.plot RUN_DIR [RUN_DIR ...] [--out FILE.png] [--normalized | --raw]
-                            [--band minmax|std] [--title TEXT]
+                            [--band minmax|std] [--title TEXT] [--label TEXT ...]
 
 One curve per run directory (written by `python -m swil_jax.train --out RUN_DIR`):
 the eval return at each eval interval of `metrics.jsonl`, averaged over the run's
@@ -366,6 +366,10 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--band", choices=BANDS, default="minmax",
                  help="band over seeds: min-max (default) or mean +/- std")
   p.add_argument("--title", default=None)
+  p.add_argument("--label", action="append", default=None, metavar="TEXT",
+                 help="a run directory's legend label, once per RUN_DIR in their order "
+                      "(default: from the runs' config.json); a run with arms adds each "
+                      "arm's name to it")
   return p
 
 
@@ -374,7 +378,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
   ns = parser.parse_args(argv)
   out = ns.out or str(pathlib.Path(ns.run_dirs[0]) / "eval_return.png")
   try:
-    path = plot_runs(ns.run_dirs, out, normalized=ns.normalized, title=ns.title, band=ns.band)
+    path = plot_runs(ns.run_dirs, out, normalized=ns.normalized, title=ns.title, band=ns.band,
+                     labels=ns.label)
   except (RunDirError, ValueError, ImportError) as e:
     parser.exit(2, f"error: {e}\n")
   print(path)

@@ -126,6 +126,13 @@ def test_cli_legend_shows_the_differing_key(tmp_path, monkeypatch):
   assert plot.main([str(a), str(b), "--out", str(tmp_path / "ab.png")]) == 0
   assert seen == [["hopper/positional swil, 1 demo, 2 seeds, reward.scale=0",
                    "hopper/positional swil, 1 demo, 2 seeds, reward.scale=1", "expert"]]
+  seen.clear()   # --label, once per run directory, replaces them
+  assert plot.main([str(a), str(b), "--out", str(tmp_path / "ab.png"),
+                    "--label", "zeroed", "--label", "SWIL"]) == 0
+  assert seen == [["zeroed", "SWIL", "expert"]]
+  with pytest.raises(SystemExit) as e:
+    plot.main([str(a), str(b), "--out", str(tmp_path / "ab.png"), "--label", "one"])
+  assert e.value.code == 2
 
 
 def test_plot_runs_writes_png_of_expected_size(run, tmp_path):
