@@ -302,6 +302,14 @@ VARIANTS = {
         {"reward": {"atom_weight": "unit", "relabel": True}, "disc": {"spectral_norm": True}},
         {"disc": {"bounded": False}, "reward": {"form": "potential", "standardize": True,
                                                 "normalize_features": True}}),
+    # the same without the slice's standardization: the spectrally normalized logit is
+    # 1-Lipschitz in the standardized inputs, so its scale is held without it, and the
+    # reward shrinks as the policy nears the demos instead of being measured in a pooled
+    # std that shrinks with it (where the standardized runs swing between walking and
+    # falling once near the demos: walker2d seeds 2-3, humanoid at 128 envs)
+    "defaults-potential-unbounded-nf": config.merge(
+        {"reward": {"atom_weight": "unit", "relabel": True}, "disc": {"spectral_norm": True}},
+        {"disc": {"bounded": False}, "reward": {"form": "potential", "normalize_features": True}}),
     # the potential on the defaults' bounded slice, inputs standardized
     "defaults-potential-nf": config.merge(
         {"reward": {"atom_weight": "unit", "relabel": True}, "disc": {"spectral_norm": True}},
