@@ -15,7 +15,8 @@ runs of one invocation share a persistent compilation cache that starts empty
 (--compile-cache, default a fresh temporary directory), so a run's first copy compiles; with --repeat a second identical
 run follows, and `first_chunk_speedup` is the first copy's seconds_to_first_chunk over the
 second's. A run killed by --time-limit is recorded with `timed_out` and what its run
-directory holds. --sigterm-at S adds a run stopped by SIGTERM S seconds after its start
+directory holds: its env steps, and the breakdown of its last metrics line (`partial`: the
+wall to that line, not to the kill). --sigterm-at S adds a run stopped by SIGTERM S seconds after its start
 (it finishes the chunk in flight, checkpoints it, exits 0) and its `--resume` to the end.
 
 Writes <out>/bench_wall_clock_<gpu|cpu>.json as {"runs": [...], provenance}, after every
@@ -110,9 +111,15 @@ def run_once(args: list[str], *, work: Path, cache: str, time_limit: float,
                                          "seconds_to_first_chunk", "train_seconds",
                                          "eval_return_mean_per_seed")})
     record["chunk_share_post_compile"] = post_compile_share(s)
-  elif (out / "metrics.jsonl").exists():   # killed or failed: how far it got
-    lines = (out / "metrics.jsonl").read_text().splitlines()
-    record["env_steps"] = json.loads(lines[-1])["env_steps"] if lines else 0
+  elif (out / "metrics.jsonl").exists():   # killed or failed: how far it got, and the
+    lines = (out / "metrics.jsonl").read_text().splitlines()   # breakdown to its last line
+    last = json.loads(lines[-1]) if lines else {}
+    record["env_steps"] = last.get("env_steps", 0)
+    if "time_breakdown" in last:
+      record.update(partial=True, wall_seconds=last["wall_seconds"],
+                    time_breakdown=last["time_breakdown"],
+                    seconds_to_first_chunk=last["seconds_to_first_chunk"])
+      record["chunk_share_post_compile"] = post_compile_share(last)
   time_line = [x for x in err.splitlines() if x.startswith("time: ")]
   record["time_line"] = time_line[-1] if time_line else None
   if sigterm_at is not None:

@@ -5,7 +5,9 @@ Layout of `--out DIR`:
                   then len(factors) * seeds runs, run a * seeds + j = seed j, factor a;
                   absent otherwise), versions, command line
   metrics.jsonl   one JSON line per log interval (appended; rewritten on resume so
-                  that it ends exactly at the restored checkpoint)
+                  that it ends exactly at the restored checkpoint); each line holds the
+                  wall time's breakdown so far (`time_breakdown`, `seconds_to_first_chunk`,
+                  `wall_seconds`), so a run killed before summary.json keeps it
   events.jsonl    notable events (divergence, resume)
   tb/             TensorBoard event files (scalars: per-seed means)
   checkpoints/    orbax checkpoints of the full train state (last k kept)
@@ -143,15 +145,15 @@ TIME_PART_HELP = {
     "compile_evaluate": "compiling the evaluation program (while the first chunk runs)",
     "chunks": "the chunks, on the device's timeline",
     "evaluations": "the evaluations, on the device's timeline",
-    "checkpoints": "the host's share of checkpoints: the copy to host memory and waits for "
-                   "a background write",
+    "checkpoints": "the host's share of checkpoints: the on-device copy (or, without room "
+                   "for it, the copy to host memory) and waits for a background write",
     "logging": "metrics lines, TensorBoard, events, the progress bar",
     "finish": "saving the policy (summary.json, written last, is in no part)",
 }
 # The keys of a metrics line that are wall-clock measurements (they differ between two runs
 # of one program).
 TIMING_KEYS = ("steps_per_sec", "chunk_seconds", "eval_seconds", "checkpoint_seconds",
-               "wall_seconds")
+               "wall_seconds", "time_breakdown", "seconds_to_first_chunk")
 
 
 class TimeBreakdown:

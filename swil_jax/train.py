@@ -606,7 +606,10 @@ def _run_chunks(prog: _Program, chunk_fn: Any, state: LearnerState, lines: list[
     with timing.part("logging"):
       if run is not None:
         run.checkpointer.raise_if_failed()   # a background save that failed stops the run
-      line["wall_seconds"] = time.perf_counter() - timing.start
+      so_far = timing.summary()   # the breakdown to here: a run killed later keeps it
+      line["wall_seconds"] = so_far["wall_seconds"]
+      line["time_breakdown"] = so_far["time_breakdown"]
+      line["seconds_to_first_chunk"] = so_far["seconds_to_first_chunk"]
       lines.append(line)
       if run is not None:
         run.append_metrics(line)

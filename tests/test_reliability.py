@@ -522,6 +522,14 @@ def test_full_run_records_where_its_wall_time_went(full_run):
   assert all(m["checkpoint_seconds"] > 0 for m in lines)   # a checkpoint every chunk
   walls = [m["wall_seconds"] for m in lines]
   assert walls == sorted(walls) and walls[-1] < s["wall_seconds"]
+  # each line's breakdown so far: its parts add up to its wall and only grow; a run killed
+  # after a line keeps it (experiments/bench_wall_clock.py reads the last one)
+  for m in lines:
+    assert abs(sum(m["time_breakdown"].values()) - m["wall_seconds"]) < 1e-6
+    assert m["seconds_to_first_chunk"] == s["seconds_to_first_chunk"]
+  for a, b in zip(lines, lines[1:]):
+    assert all(b["time_breakdown"][k] >= a["time_breakdown"][k] for k in runlog.TIME_PARTS)
+  assert lines[-1]["time_breakdown"]["chunks"] == parts["chunks"]
 
 
 def test_sigkill_then_resume_reproduces_the_uninterrupted_run_bitwise(cli, full_run, tmp_path):
