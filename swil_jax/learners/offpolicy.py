@@ -16,6 +16,7 @@ updates so that the reward has atoms. `OffPolicySizes` holds these loop sizes
 (`make_schedule`).
 """
 import dataclasses
+import functools
 import math
 from typing import Any, Callable, NamedTuple, Optional
 
@@ -146,6 +147,12 @@ def make_train(cfg: TrainConfig, env: Any, eval_env: Any, imit: ImitationReward,
                   if sizes.disc_updates_per_period else 0)
   # ---
 
+  # The env step as one jitted function of (state, action): traced once for every call
+  # with the same shapes (init's example transition, the prefill, each chunk's collect),
+  # where tracing it inline repeats the env's whole step each time (seconds per trace for
+  # Brax's positional and MJX pipelines). Nested in the caller's program, it runs the same.
+  step_env = jax.jit(functools.partial(rollout.step, env))
+
   def ctx_for(sac_state) -> PolicyContext:
     return PolicyContext(
         log_prob=lambda o, a: sac_lib.policy_log_prob(nets, sac_state, o, a))
@@ -157,7 +164,7 @@ def make_train(cfg: TrainConfig, env: Any, eval_env: Any, imit: ImitationReward,
       action = jax.random.uniform(shard.key(key), (e_local, action_size), minval=-1.0, maxval=1.0)
     else:
       action = sac_lib.act(nets, state.sac, obs, shard.key(key), deterministic=False)
-    env_state, fresh = rollout.step(env, state.env_state, action)
+    env_state, fresh = step_env(state.env_state, action)
     everyone = shard.gather(fresh)   # all envs' transitions (== fresh when unsharded)
     imit_state, stored = imit.observe(state.imitation, everyone, ctx_for(state.sac))
     sac_state = sac_lib.update_normalizer(state.sac, everyone.observation)
@@ -250,7 +257,7 @@ def make_train(cfg: TrainConfig, env: Any, eval_env: Any, imit: ImitationReward,
     k_env, k_sac, k_imit, k_prefill, key = jax.random.split(key, 5)
     env_state = rollout.reset(env, shard.key(k_env), e_local)
     example = jax.tree.map(lambda x: x[0],
-                           rollout.step(env, env_state, jnp.zeros((e_local, action_size)))[1])
+                           step_env(env_state, jnp.zeros((e_local, action_size)))[1])
     imitation = imit.init(k_imit, expert)
     if factor is not None:   # before the prefill: its stored rewards already carry it
       imitation = imit.set_reward_factor(imitation, factor, env_factor)
