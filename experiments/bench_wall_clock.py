@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Optional
 
 from swil_jax import fileio
+from swil_jax.runlog import breakdown_of
 
 if __package__:   # python -m experiments.bench_wall_clock, or imported as a module
   from .common import git_commit
@@ -115,11 +116,11 @@ def run_once(args: list[str], *, work: Path, cache: str, time_limit: float,
     lines = (out / "metrics.jsonl").read_text().splitlines()   # breakdown to its last line
     last = json.loads(lines[-1]) if lines else {}
     record["env_steps"] = last.get("env_steps", 0)
-    if "time_breakdown" in last:
-      record.update(partial=True, wall_seconds=last["wall_seconds"],
-                    time_breakdown=last["time_breakdown"],
+    parts = breakdown_of(last)
+    if parts:
+      record.update(partial=True, wall_seconds=last["wall_seconds"], time_breakdown=parts,
                     seconds_to_first_chunk=last["seconds_to_first_chunk"])
-      record["chunk_share_post_compile"] = post_compile_share(last)
+      record["chunk_share_post_compile"] = post_compile_share(record)
   time_line = [x for x in err.splitlines() if x.startswith("time: ")]
   record["time_line"] = time_line[-1] if time_line else None
   if sigterm_at is not None:

@@ -6,8 +6,9 @@ Layout of `--out DIR`:
                   absent otherwise), versions, command line
   metrics.jsonl   one JSON line per log interval (appended; rewritten on resume so
                   that it ends exactly at the restored checkpoint); each line holds the
-                  wall time's breakdown so far (`time_breakdown`, `seconds_to_first_chunk`,
-                  `wall_seconds`), so a run killed before summary.json keeps it
+                  wall time's breakdown so far (`time_<part>` seconds per part,
+                  `seconds_to_first_chunk`, `wall_seconds`), so a run killed before
+                  summary.json keeps it
   events.jsonl    notable events (divergence, resume)
   tb/             TensorBoard event files (scalars: per-seed means)
   checkpoints/    orbax checkpoints of the full train state (last k kept)
@@ -152,8 +153,22 @@ TIME_PART_HELP = {
 }
 # The keys of a metrics line that are wall-clock measurements (they differ between two runs
 # of one program).
+BREAKDOWN_PREFIX = "time_"   # a metrics line's breakdown so far: time_<part> seconds
 TIMING_KEYS = ("steps_per_sec", "chunk_seconds", "eval_seconds", "checkpoint_seconds",
-               "wall_seconds", "time_breakdown", "seconds_to_first_chunk")
+               "wall_seconds", "seconds_to_first_chunk",
+               *(BREAKDOWN_PREFIX + p for p in (*TIME_PARTS, "other")))
+
+
+def breakdown_keys(parts: Mapping[str, float]) -> dict[str, float]:
+  """A breakdown {part: seconds} as a metrics line's flat keys {"time_<part>": seconds}."""
+  return {BREAKDOWN_PREFIX + k: v for k, v in parts.items()}
+
+
+def breakdown_of(line: Mapping[str, Any]) -> dict[str, float]:
+  """The breakdown so far that a metrics line holds ({} for a line without one)."""
+  n = len(BREAKDOWN_PREFIX)
+  return {k[n:]: v for k, v in line.items() if k.startswith(BREAKDOWN_PREFIX)
+          and k[n:] in (*TIME_PARTS, "other")}
 
 
 class TimeBreakdown:

@@ -608,7 +608,7 @@ def _run_chunks(prog: _Program, chunk_fn: Any, state: LearnerState, lines: list[
         run.checkpointer.raise_if_failed()   # a background save that failed stops the run
       so_far = timing.summary()   # the breakdown to here: a run killed later keeps it
       line["wall_seconds"] = so_far["wall_seconds"]
-      line["time_breakdown"] = so_far["time_breakdown"]
+      line.update(runlog.breakdown_keys(so_far["time_breakdown"]))
       line["seconds_to_first_chunk"] = so_far["seconds_to_first_chunk"]
       lines.append(line)
       if run is not None:

@@ -524,12 +524,13 @@ def test_full_run_records_where_its_wall_time_went(full_run):
   assert walls == sorted(walls) and walls[-1] < s["wall_seconds"]
   # each line's breakdown so far: its parts add up to its wall and only grow; a run killed
   # after a line keeps it (experiments/bench_wall_clock.py reads the last one)
-  for m in lines:
-    assert abs(sum(m["time_breakdown"].values()) - m["wall_seconds"]) < 1e-6
+  so_far = [runlog.breakdown_of(m) for m in lines]
+  for m, b in zip(lines, so_far):
+    assert set(b) == set(parts) and abs(sum(b.values()) - m["wall_seconds"]) < 1e-6
     assert m["seconds_to_first_chunk"] == s["seconds_to_first_chunk"]
-  for a, b in zip(lines, lines[1:]):
-    assert all(b["time_breakdown"][k] >= a["time_breakdown"][k] for k in runlog.TIME_PARTS)
-  assert lines[-1]["time_breakdown"]["chunks"] == parts["chunks"]
+  for a, b in zip(so_far, so_far[1:]):
+    assert all(b[k] >= a[k] for k in runlog.TIME_PARTS)
+  assert so_far[-1]["chunks"] == parts["chunks"]
 
 
 def test_sigkill_then_resume_reproduces_the_uninterrupted_run_bitwise(cli, full_run, tmp_path):
