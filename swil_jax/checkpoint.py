@@ -188,6 +188,14 @@ def _to_saveable(tree: Any) -> tuple[dict[str, np.ndarray], dict[str, str], dict
   return _host_copies(named), impls, empty
 
 
+@jax.jit
+def _copy_leaves(leaves: list) -> list:
+  """Fresh device buffers holding `leaves`' values (same shardings): one program for the
+  whole state, compiled once per state structure, where a copy per leaf compiles one
+  program per leaf shape."""
+  return [jax.numpy.copy(x) for x in leaves]
+
+
 class _OnDevice:
   """A state's leaves copied into fresh device buffers that only this object holds
   (`Checkpointer.stage`): what a save writes, before its copy to host memory. `take`
@@ -363,7 +371,7 @@ class Checkpointer:
 
   def stage(self, state: Any, meta: dict[str, Any]) -> tuple:
     """What a save of `state` writes, as `snapshot` gives it, except that the leaves are
-    first copied into fresh device buffers (one on-device copy per leaf, dispatched
+    first copied into fresh device buffers (one jitted copy of all leaves, dispatched
     asynchronously: it returns before the copies finish) and go to host memory in the
     background writer (`write_async`), while the device runs what the caller dispatches
     next, a chunk that donates `state`'s buffers included (its launch waits for the
@@ -376,8 +384,10 @@ class Checkpointer:
     named, impls, empty = _split(state)
     if not has_room_for_copy(named):
       return _host_copies(named), impls, empty, dict(meta)
-    copies = [(name, jax.numpy.copy(x) if isinstance(x, jax.Array) else np.array(x, copy=True))
-              for name, x in named]
+    on_device = [i for i, (_, x) in enumerate(named) if isinstance(x, jax.Array)]
+    fresh = dict(zip(on_device, _copy_leaves([named[i][1] for i in on_device])))
+    copies = [(name, fresh[i] if i in fresh else np.array(x, copy=True))
+              for i, (name, x) in enumerate(named)]
     return _OnDevice(copies), impls, empty, dict(meta)
 
   def write_async(self, step: int, snapshot: tuple) -> None:
