@@ -269,8 +269,9 @@ ROWS: list[Callable[[], list]] = [
             "alone, UTD 1, SAC nets 256x256",
             "no bar (no controls or SAC in this program; in a 500k program at 16 envs: "
             "zeroed 0.05 / 0.01, SAC 0.82 / 0.86)",
-            "ENV=humanoid HIDDEN=256 STEPS=1000000 SEEDS=2 EVAL_EVERY=100000 BUFFER=1000000 "
-            "ARMS=swil bash experiments/gpu_session.sh imitation defaults-potential-std-nf",
+            "python experiments/imitation_check.py --env humanoid --variants "
+            "defaults-potential-std-nf --arms swil --hidden 256 --steps 1000000 --buffer "
+            "1000000 --eval-every 100000",
             "316c40a"),
     cut_run("humanoid_potential_curves_gpu.json",
             "humanoid_cli-potential-std-nf_seeds5_1000k-e128-b1000k",
