@@ -30,6 +30,9 @@ Safety, as measured with orbax-checkpoint 0.12.13 on a local filesystem:
   checkpoint is skipped with a warning in favour of the previous one, and the
   unreadable newer ones are moved to `<directory>_corrupt/` (kept for inspection,
   and out of the way: orbax refuses to save a step that already exists).
+- Staged saves (`Checkpointer.stage`, what train() uses): the state is copied into fresh
+  device buffers, which the background writer then copies to host memory and writes, so
+  the caller may donate the state's own buffers at once.
 - Asynchronous saves (`Checkpointer.save_async`): the state is copied to host memory
   before `save_async` returns (on a CPU, where `jax.device_get` may return a view of the
   device buffer, into a fresh array), so the chunk that runs next may take the device
@@ -363,7 +366,7 @@ class Checkpointer:
   def snapshot(self, state: Any, meta: dict[str, Any]) -> tuple:
     """What a save of `state` writes, copied to host memory (after the save in flight):
     `save_async`'s first half, for a caller with work to do between the copy and the
-    write (train() writes the chunk's metrics line there)."""
+    write. (train() uses `stage`, which leaves the copy to host memory to the writer.)"""
     self.wait()
     if _INTEGRITY in meta:
       raise ValueError(f"meta key {_INTEGRITY!r} is reserved")
