@@ -397,6 +397,14 @@ class RunDir:
     except Exception as e:  # noqa: BLE001 -- only disk-full errors are translated
       if not is_disk_full(e):
         raise
+      if hasattr(self, "checkpointer"):
+        # A background checkpoint save writing at the same time is what filled the disk
+        # (seen: its files took the last space while this line was written): its error,
+        # with the checkpoint's size, is the one to act on.
+        try:
+          self.checkpointer.wait()
+        except DiskFull as saving:
+          raise saving from e
       size = f" ({nbytes} bytes)" if nbytes is not None and nbytes < 10_000 else (
           f" ({mb(nbytes)})" if nbytes is not None else "")
       ckpt = (f"; one checkpoint of this run takes up to {mb(self.state_bytes)} "

@@ -1096,6 +1096,15 @@ def test_run_dir_writes_on_a_full_disk_raise_and_leave_the_files_as_they_were(sm
     assert str(e.value).startswith(f"no space left on device while writing {what} to {path} (")
     assert ("one checkpoint of this run takes up to 123.0 MB (keep_checkpoints=3: up to 492.0 MB"
             " while one is saved); the files already written are intact") in str(e.value)
+  # A checkpoint saved in the background on the same full disk: a line that meets the full
+  # disk reports the checkpoint's error (the save is what took the space), not its own.
+  run.checkpointer.save_async(8, {"x": np.ones(300_000, np.float32)}, {"chunk": 8})
+  with pytest.raises(ckpt_lib.DiskFull) as e:
+    run.append_metrics({"chunk": 9, "env_steps": 900, "pad": "x" * 9000})
+  assert str(e.value).startswith("no space left on device while saving checkpoint 8 to "
+                                 f"{run.checkpointer.directory}: a checkpoint of this run takes "
+                                 "up to 1.2 MB"), str(e.value)
+  assert run.checkpointer.in_flight_step is None
   with pytest.raises(OSError, match="No space left"):   # raised, not a hang; append_metrics
     run._tb.add_scalars({f"s{i}": float(i) for i in range(2000)}, 300)   # makes it DiskFull
   assert {p: p.read_bytes() for p in run.path.rglob("*") if p.is_file()} == before
