@@ -31,7 +31,7 @@
 #     --implementation cp --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 \
 #     --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 \
 #     --platform manylinux1_x86_64 -d .whl brax==0.14.2 mujoco==3.17.0 mujoco-mjx==3.17.0 \
-#     ml-collections jaxopt tensorboardx trimesh
+#     ml-collections jaxopt tensorboardx trimesh flatbuffers==26.12.11
 # A device that takes at most 64 MiB of working tree with the wheels: the full mujoco wheel
 # (27 MB) and data/ (26 MB) together with the rest do not fit; drop from the wheels what
 # `import mujoco` never loads (its studio viewer and filament renderer, 41 + 5 MB unpacked):

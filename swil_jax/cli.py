@@ -126,11 +126,14 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--compile-cache", default=None, metavar="DIR", dest="compile_cache",
                  help="JAX's persistent compilation cache: a second run of the same "
                       "configuration loads its compiled programs from DIR instead of "
-                      f"compiling them again. Default: ${COMPILE_CACHE_ENV} if set (empty: "
+                      "compiling them again, and its traced programs from "
+                      "DIR/swil_jax-traces instead of tracing them (one device). "
+                      f"Default: ${COMPILE_CACHE_ENV} if set (empty: "
                       "off), else $JAX_COMPILATION_CACHE_DIR if set, else "
                       "$XDG_CACHE_HOME/swil_jax/jax (~/.cache/swil_jax/jax)")
   p.add_argument("--no-compile-cache", action="store_true", dest="no_compile_cache",
-                 help="compile every program, with no persistent compilation cache")
+                 help="trace and compile every program, with no persistent compilation "
+                      "or trace cache")
   p.add_argument("--distributed", action="store_true",
                  help="multi-process run: jax.distributed.initialize() (auto-detects SLURM/OMPI; "
                       "also done when JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES, JAX_PROCESS_ID "
@@ -171,6 +174,12 @@ def compile_cache_dir(flag: Optional[str], off: bool,
     return environ["JAX_COMPILATION_CACHE_DIR"]
   base = environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
   return os.path.join(base, "swil_jax", "jax")
+
+
+def trace_cache_dir(compile_cache: Optional[str]) -> Optional[str]:
+  """The CLI's trace cache (train(trace_cache=), swil_jax/tracecache.py): the directory
+  `swil_jax-traces` inside the compilation cache's, on and off with it."""
+  return os.path.join(compile_cache, "swil_jax-traces") if compile_cache else None
 
 
 def use_compile_cache(directory: Optional[str]) -> None:
@@ -265,7 +274,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     result = train_lib.train(cfg, seeds=seeds, reward_factors=reward_factors,
                              env_reward_factors=env_reward_factors, out_dir=ns.out,
                              resume=ns.resume, cpu_devices=ns.cpu_devices,
-                             progress=not ns.no_progress, wandb=ns.wandb)
+                             progress=not ns.no_progress, wandb=ns.wandb,
+                             trace_cache=trace_cache_dir(cache))
   except (ConfigError, FileExistsError, DemoError, CheckpointError) as e:
     parser.exit(2, f"error: {e}\n")
   except train_lib.TrainingDiverged as e:

@@ -32,7 +32,7 @@ import shlex
 import sys
 import time
 from pathlib import Path
-from typing import Any, Iterator, Mapping, Optional, Sequence
+from typing import Any, Callable, Iterator, Mapping, Optional, Sequence
 
 import jax
 
@@ -190,6 +190,9 @@ class TimeBreakdown:
     self.first_chunk_at: Optional[float] = None
     self._device_free = self.start   # when the work queued so far was last seen done
     self._host: list[tuple[float, float]] = []   # (start, end) of parts since then
+    # What summary() adds beside the seconds: {key: a function giving its JSON value}
+    # (train(): "trace_cache", what the trace cache did).
+    self.notes: dict[str, Callable[[], Any]] = {}
 
   def add(self, part: str, seconds: float) -> None:
     self.seconds[part] += seconds
@@ -228,7 +231,8 @@ class TimeBreakdown:
     parts = dict(self.seconds)
     parts["other"] = wall - sum(parts.values())
     return {"wall_seconds": wall, "time_breakdown": parts,
-            "seconds_to_first_chunk": self.first_chunk_at}
+            "seconds_to_first_chunk": self.first_chunk_at,
+            **{k: note() for k, note in self.notes.items()}}
 
 
 def breakdown_text(summary: Mapping[str, Any]) -> str:

@@ -29,6 +29,7 @@ from swil_jax import presets
 from swil_jax import rollout
 from swil_jax import runlock
 from swil_jax import sharding
+from swil_jax import tracecache
 from swil_jax import validation
 from swil_jax.config import ConfigError, TrainConfig
 from swil_jax.pipeline import LearnerState, Pipeline, RunInit, Schedule
@@ -209,7 +210,7 @@ def train(cfg: TrainConfig, *, seeds: int = 1, reward_factors: Optional[Sequence
           out_dir: Optional[str] = None,
           resume: bool = False, progress: bool = False, stop_after_chunks: Optional[int] = None,
           wandb: bool = False, devices: Optional[Sequence[Any]] = None,
-          cpu_devices: Optional[int] = None) -> TrainResult:
+          cpu_devices: Optional[int] = None, trace_cache: Optional[str] = None) -> TrainResult:
   """Trains `seeds` seeds of `cfg` in one vmapped program.
 
   Args:
@@ -243,6 +244,10 @@ def train(cfg: TrainConfig, *, seeds: int = 1, reward_factors: Optional[Sequence
       started (`cpu_devices.use`, the CLI's --cpu-devices; another count rounds floats
       otherwise), or None (not split). Recorded in config.json; a resume must give the
       stored value (ConfigError); on a CPU the process must have that many devices.
+    trace_cache: a directory for the run's traced programs (swil_jax/tracecache.py): a
+      later run of the same configuration reads them instead of tracing and lowering its
+      Python again (the CLI's: `<compile cache>/swil_jax-traces`). None: trace them.
+      Used on one device; summary.json's `trace_cache` says what it did.
   Returns:
     TrainResult with final state, per-seed policy params, metrics and final eval.
   Raises:
@@ -263,7 +268,8 @@ def train(cfg: TrainConfig, *, seeds: int = 1, reward_factors: Optional[Sequence
                        env_reward_factors=env_reward_factors, out_dir=out_dir,
                        resume=resume, progress=progress,
                        stop_after_chunks=stop_after_chunks, wandb=wandb, devices=devices,
-                       cpu_devices=cpu_devices, stop=stop, lock=lock)
+                       cpu_devices=cpu_devices, trace_cache=trace_cache, stop=stop,
+                       lock=lock)
 
 
 def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequence[float]],
@@ -271,7 +277,8 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequen
                 out_dir: Optional[str], resume: bool,
                 progress: bool, stop_after_chunks: Optional[int], wandb: bool,
                 devices: Optional[Sequence[Any]], cpu_devices: Optional[int],
-                stop: preempt.StopOnSignal, lock: runlock.RunLock) -> TrainResult:
+                trace_cache: Optional[str], stop: preempt.StopOnSignal,
+                lock: runlock.RunLock) -> TrainResult:
   """train()'s steps, in order: every check that needs no build (config, factors, run
   directory, demos: `_claim_run_dir`), the program (`_build`), the memory check, the state
   (`_restore_or_init`), the compiled chunk and evaluation, the chunks (`_run_chunks`), the
@@ -289,12 +296,12 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequen
   if out_dir:
     _claim_run_dir(out_dir, cfg, seeds=seeds, factors=factors, env_factors=env_factors,
                    cpu_devices=cpu_devices, resume=resume, lock=lock)
-  prog = _build(cfg, layout, seeds=seeds, factors=factors, env_factors=env_factors)
-  # The init program traced once (not compiled): its abstract output state is the memory
-  # check's and the restore's template, and the same trace is lowered and compiled for a
-  # fresh start.
-  traced_init = prog.pipe.init.trace(prog.init_arg, prog.experts)
-  abstract = traced_init.out_info
+  prog = _build(cfg, layout, seeds=seeds, factors=factors, env_factors=env_factors,
+                trace_cache=trace_cache, timing=timing)
+  # The init program traced once (or read from the trace cache), not compiled: its abstract
+  # output state is the memory check's and the restore's template, and the same program is
+  # compiled for a fresh start.
+  abstract = prog.init.out_info(prog.init_arg, prog.experts)
   check_memory(cfg, abstract, runs=runs, num_devices=prog.layout.num_devices,
                device=jax.devices()[0])
   run = (runlog.RunDir(out_dir, cfg=cfg, seeds=seeds, resume=resume, wandb=wandb, checked=True,
@@ -302,15 +309,15 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequen
                        cpu_devices=cpu_devices)
          if out_dir else None)
   timing.add("setup", time.perf_counter() - timing.start)
-  state, start_chunk, lines = _restore_or_init(prog, run, traced_init, resume=resume,
+  state, start_chunk, lines = _restore_or_init(prog, run, abstract, resume=resume,
                                                timing=timing)
   if run is not None:   # for the disk-full messages
     run.state_bytes = runlog.state_bytes(state)
   with timing.part("compile_chunk"):
-    chunk_fn = prog.pipe.chunk.lower(state, prog.experts).compile()
+    prog.chunk.compile(state, prog.experts)
   # (the evaluation program is compiled by _run_chunks while the first chunk runs)
 
-  state, returns, done = _run_chunks(prog, chunk_fn, state, lines, run, runs=runs,
+  state, returns, done = _run_chunks(prog, state, lines, run, runs=runs,
                                      start_chunk=start_chunk, stop=stop,
                                      stop_after_chunks=stop_after_chunks, progress=progress,
                                      arms=(factors, env_factors, seeds), timing=timing)
@@ -369,9 +376,12 @@ def _claim_run_dir(out_dir: str, cfg: TrainConfig, *, seeds: int,
 
 
 class _Program(NamedTuple):
-  """What `_build` makes: the run's pipeline on its devices and its inputs."""
+  """What `_build` makes: the run's pipeline on its devices, its programs and its inputs."""
   layout: sharding.Layout
   pipe: Pipeline
+  init: tracecache.Program       # pipe's init, chunk and evaluate, each traced (or read
+  chunk: tracecache.Program      # from the trace cache) and compiled once
+  evaluate: tracecache.Program
   expert: demos_lib.ExpertData
   experts: Any        # expert.transitions, placed by the layout
   init_arg: Any       # pipe.init's first argument: train keys [R], or a RunInit of arms
@@ -382,11 +392,13 @@ class _Program(NamedTuple):
 
 def _build(cfg: TrainConfig, layout: sharding.Layout, *, seeds: int,
            factors: Optional[tuple[float, ...]],
-           env_factors: Optional[tuple[float, ...]]) -> _Program:
+           env_factors: Optional[tuple[float, ...]], trace_cache: Optional[str] = None,
+           timing: Any = None) -> _Program:
   """Reads the demos (their errors come before the env build, ~30 s for MJX on CPU), builds
   the env, the reward and the learner's pipeline (cfg.algo's row of algorithms.TABLE, in
-  the layout `validate` planned from it), and the per-run keys (run a * seeds + j: seed
-  j's keys with arm a's factors)."""
+  the layout `validate` planned from it), its programs (`_programs`: from `trace_cache`
+  where it serves) and the per-run keys (run a * seeds + j: seed j's keys with arm a's
+  factors)."""
   demo_file = demos_lib.read_demos(cfg)
   env = rollout.make_env(cfg.env)
   obs_size, action_size = rollout.obs_size(env), rollout.action_size(env)
@@ -399,21 +411,56 @@ def _build(cfg: TrainConfig, layout: sharding.Layout, *, seeds: int,
     train_keys, eval_keys = (jnp.concatenate([k] * len(factors)) for k in (train_keys, eval_keys))
     init_arg = RunInit(train_keys, jnp.repeat(jnp.asarray(factors), seeds),
                        jnp.repeat(jnp.asarray(env_factors or (0.0,) * len(factors)), seeds))
-  return _Program(layout, pipe, expert, layout.replicate(expert.transitions), init_arg,
-                  eval_keys, obs_size, action_size)
+  init, chunk, evaluate = _programs(cfg, layout, pipe, seeds=seeds, factors=factors,
+                                    env_factors=env_factors, directory=trace_cache,
+                                    timing=timing)
+  return _Program(layout, pipe, init, chunk, evaluate, expert,
+                  layout.replicate(expert.transitions), init_arg, eval_keys, obs_size,
+                  action_size)
 
 
-def _restore_or_init(prog: _Program, run: Any, traced_init: Any, *, resume: bool,
+def _programs(cfg: TrainConfig, layout: sharding.Layout, pipe: Pipeline, *, seeds: int,
+              factors: Optional[tuple[float, ...]], env_factors: Optional[tuple[float, ...]],
+              directory: Optional[str], timing: Any) -> tuple[tracecache.Program, ...]:
+  """pipe's init, chunk (its state donated) and evaluate as `tracecache.Program`s: kept in
+  `directory` under the run's key on a one-device layout of one process, else plain jit.
+  `timing.notes["trace_cache"]` (summary.json) records which, and why not."""
+  store, note = None, None
+  if directory is not None:
+    why = (tracecache.can_export() or
+           (f"the {layout.mode!r} device layout's shardings are not kept"
+            if layout.mode != "single" or jax.process_count() > 1 else None))
+    if why is None:
+      import dataclasses
+      import json
+      key = tracecache.run_key(json.dumps(dataclasses.asdict(cfg), sort_keys=True),
+                               seeds=seeds, factors=factors, env_factors=env_factors)
+      store = tracecache.Store(directory, key)
+      note = {"directory": os.path.join(directory, key)}
+    else:
+      note = {"off": why}
+  programs = (tracecache.Program(pipe.init, "init", store),
+              tracecache.Program(pipe.chunk, "chunk", store, donate_first=True),
+              tracecache.Program(pipe.evaluate, "evaluate", store))
+  if timing is not None and note is not None:
+    def state() -> dict:   # read when the summary is made: "read" from the cache, "traced"
+      return {**note, "programs": {p.name: {True: "read", False: "traced"}.get(p.hit)
+                                   for p in programs}} if store is not None else note
+    timing.notes["trace_cache"] = state
+  return programs
+
+
+def _restore_or_init(prog: _Program, run: Any, abstract: Any, *, resume: bool,
                      timing: Any) -> tuple[LearnerState, int, list[dict]]:
   """(state, chunks already done, their metrics lines): the newest readable checkpoint of
   a resumed run (restoring runs no init program; killed before the first checkpoint: start
-  over; `traced_init.out_info` is the restore's template), else `pipe.init`, its trace
-  `traced_init` compiled ahead of the call so that `timing` (a runlog.TimeBreakdown) holds
+  over; `abstract`, init's output ShapeDtypeStructs, is the restore's template), else
+  `prog.init`, compiled ahead of the call so that `timing` (a runlog.TimeBreakdown) holds
   compile_init and init apart."""
   state, start_chunk, lines = None, 0, []
   if run is not None and resume:
     with timing.part("restore"):
-      restored = run.checkpointer.restore_latest(traced_init.out_info)
+      restored = run.checkpointer.restore_latest(abstract)
     if restored is None:
       lines = run.truncate_metrics(0)
     else:
@@ -429,9 +476,9 @@ def _restore_or_init(prog: _Program, run: Any, traced_init: Any, *, resume: bool
                    "env_steps": int(meta["env_steps"]) if restored else 0})
   if state is None:
     with timing.part("compile_init"):   # the call below reuses this program
-      traced_init.lower().compile()
+      prog.init.compile(prog.init_arg, prog.experts)
     with timing.part("init"):
-      state = prog.pipe.init(prog.init_arg, prog.experts)
+      state = prog.init(prog.init_arg, prog.experts)
       jax.block_until_ready(state)
   else:
     with timing.part("restore"):
@@ -447,7 +494,7 @@ def _eval_keys(prog: _Program, chunk: int) -> jax.Array:
 
 def _evaluate(prog: _Program, state: LearnerState, chunk: int) -> np.ndarray:
   """Eval returns [R, episodes] after `chunk` chunks, waited for."""
-  return np.asarray(jax.device_get(prog.pipe.evaluate(state, _eval_keys(prog, chunk))))
+  return np.asarray(jax.device_get(prog.evaluate(state, _eval_keys(prog, chunk))))
 
 
 def _nonfinite(m: dict, returns: Optional[np.ndarray], runs: int) -> tuple[list[str], set[int]]:
@@ -487,7 +534,7 @@ class _InFlight(NamedTuple):
   eval_dispatched: Optional[float]
 
 
-def _dispatch(prog: _Program, chunk_fn: Any, state: LearnerState, chunk: int, *,
+def _dispatch(prog: _Program, state: LearnerState, chunk: int, *,
               evaluate: bool, timing: Any,
               after_chunk: Callable[[LearnerState], None]) -> tuple[LearnerState, _InFlight]:
   """Dispatches chunk `chunk` + 1 on `state` and, when `evaluate`, the evaluation of the
@@ -496,13 +543,13 @@ def _dispatch(prog: _Program, chunk_fn: Any, state: LearnerState, chunk: int, *,
   state: what the host reads of it later is in the returned _InFlight."""
   timing.first_chunk()
   t = time.perf_counter()
-  state, m = chunk_fn(state, prog.experts)
+  state, m = prog.chunk(state, prog.experts)
   steps = jnp.copy(state.env_steps)
   after_chunk(state)
   returns, t_eval = None, None
   if evaluate:
     t_eval = time.perf_counter()
-    returns = prog.pipe.evaluate(state, _eval_keys(prog, chunk + 1))
+    returns = prog.evaluate(state, _eval_keys(prog, chunk + 1))
   return state, _InFlight(chunk + 1, m, steps, returns, t, t_eval)
 
 
@@ -560,7 +607,7 @@ def _saves(sched: Schedule, run: Any, chunk: int) -> bool:
   return run is not None and bool(every) and (chunk % every == 0 or chunk == sched.num_chunks)
 
 
-def _run_chunks(prog: _Program, chunk_fn: Any, state: LearnerState, lines: list[dict], run: Any,
+def _run_chunks(prog: _Program, state: LearnerState, lines: list[dict], run: Any,
                 *, runs: int, start_chunk: int, stop: preempt.StopOnSignal,
                 stop_after_chunks: Optional[int], progress: bool,
                 arms: tuple[Optional[tuple[float, ...]], Optional[tuple[float, ...]], int],
@@ -627,11 +674,11 @@ def _run_chunks(prog: _Program, chunk_fn: Any, state: LearnerState, lines: list[
 
   def compile_evaluate(s: LearnerState) -> None:
     """Compiles the evaluation program once, after the first chunk's dispatch: its compile
-    overlaps that chunk instead of delaying it (later calls of pipe.evaluate reuse it)."""
+    overlaps that chunk instead of delaying it (later calls of prog.evaluate reuse it)."""
     nonlocal eval_compiled
     if not eval_compiled:
       with timing.part("compile_evaluate"):
-        prog.pipe.evaluate.lower(s, _eval_keys(prog, 0)).compile()
+        prog.evaluate.compile(s, _eval_keys(prog, 0))
       eval_compiled = True
 
   flight: Optional[_InFlight] = None
@@ -645,7 +692,7 @@ def _run_chunks(prog: _Program, chunk_fn: Any, state: LearnerState, lines: list[
         break
       evaluate = ((dispatched + 1) % sched.eval_every_chunks == 0
                   or dispatched + 1 == sched.num_chunks)
-      state_box[0], new = _dispatch(prog, chunk_fn, state_box[0], dispatched,
+      state_box[0], new = _dispatch(prog, state_box[0], dispatched,
                                     evaluate=evaluate, timing=timing,
                                     after_chunk=compile_evaluate)
       dispatched += 1

@@ -30,7 +30,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("rewards", ("rewards.swil", "rewards.baselines")),
     ("learners", ("learners", "learners.offpolicy", "learners.ppo", "learners.bc")),
     ("algorithm table", ("algorithms",)),
-    ("placement", ("sharding", "cpu_devices")),
+    ("placement", ("sharding", "cpu_devices", "tracecache")),
     ("host I/O", ("checkpoint", "runlog", "runlock", "preempt", "policy", "plot", "render",
                   "importers", "brax_compat")),
     ("top", ("train",)),

@@ -413,19 +413,19 @@ def cli(tmp_path_factory):
   return Cli()
 
 
-# The CLI, with a line on stdout right before each compiled chunk is called (train()'s loop
-# calls the chunk's jax.stages.Compiled; init and evaluate are plain jit calls): a signal
-# sent once "chunk N starting" is read arrives while chunk N is in flight.
+# The CLI, with a line on stdout right before each chunk is called (train()'s loop calls
+# the `tracecache.Program` named "chunk"): a signal sent once "chunk N starting" is read
+# arrives while chunk N is in flight.
 _MARKED = """
 import sys
-import jax.stages
-from swil_jax import cli
-call, n = jax.stages.Compiled.__call__, [0]
+from swil_jax import cli, tracecache
+call, n = tracecache.Program.__call__, [0]
 def marked(self, *args, **kwargs):
-  n[0] += 1
-  print(f"chunk {n[0]} starting", flush=True)
+  if self.name == "chunk":
+    n[0] += 1
+    print(f"chunk {n[0]} starting", flush=True)
   return call(self, *args, **kwargs)
-jax.stages.Compiled.__call__ = marked
+tracecache.Program.__call__ = marked
 sys.exit(cli.main(sys.argv[1:]))
 """
 

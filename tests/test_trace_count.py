@@ -8,6 +8,9 @@ functions `offpolicy.make_train` returns are wrapped with counters before `jax.j
 them (test_policy.counting_train). The 2-seed run is test_policy.py's tiny run (the same
 TINY_SAC, the same process: conftest.XDIST_GROUPS), trained with the counters on.
 """
+import dataclasses
+import json
+
 import jax
 import numpy as np
 import pytest
@@ -16,6 +19,7 @@ from swil_jax import rollout, train
 from swil_jax import demos as demos_lib
 from conftest import TINY_SAC
 from swil_jax import runlog
+from swil_jax import tracecache
 from test_policy import SEEDS, counting_train, tiny_run
 from test_train import strip_time
 
@@ -81,10 +85,14 @@ def test_the_loop_one_chunk_ahead_logs_what_the_loop_that_waits_logs(tmp_path_fa
   """Without a run directory (no checkpoints) train() dispatches each chunk and its
   evaluation before it logs the previous chunk; the tiny run checkpoints every chunk, so it
   logs each before the next starts. Same programs, same keys: the same metrics lines and
-  eval returns, bitwise. And where the run's wall time went: every part, adding up to it."""
+  eval returns, bitwise. And where the run's wall time went: every part, adding up to it.
+  This run also writes its programs to a trace cache (`_trace_cache`: the next test reads
+  them): run through their exported modules, they make the plain programs' numbers."""
   run = tiny_run(tmp_path_factory)
-  ahead, counts, _ = counting_train(TINY, monkeypatch, seeds=SEEDS)
+  ahead, counts, _ = counting_train(TINY, monkeypatch, seeds=SEEDS,
+                                    trace_cache=_trace_cache(tmp_path_factory))
   assert dict(counts) == {"init": 1, "chunk": 1, "evaluate": 1}
+  assert ahead.time["trace_cache"]["programs"] == dict.fromkeys(PROGRAMS, "traced")
   assert strip_time(ahead.metrics) == strip_time(run.result.metrics)
   np.testing.assert_array_equal(ahead.eval_returns, run.result.eval_returns)
   # The time breakdown (summary.json's, here TrainResult.time): parts >= 0 but "other".
@@ -99,3 +107,46 @@ def test_the_loop_one_chunk_ahead_logs_what_the_loop_that_waits_logs(tmp_path_fa
   assert [m["chunk_seconds"] > 0 and m["eval_seconds"] >= 0 for m in ahead.metrics] == [True] * 3
   assert parts["chunks"] == sum(m["chunk_seconds"] for m in ahead.metrics)
   assert not any("checkpoint_seconds" in m for m in ahead.metrics)
+
+
+PROGRAMS = ("init", "chunk", "evaluate")
+
+
+def _trace_cache(tmp_path_factory) -> str:
+  return str(tmp_path_factory.getbasetemp() / "trace_cache")
+
+
+def test_a_second_run_reads_its_programs_from_the_trace_cache_and_traces_none(
+    tmp_path_factory, monkeypatch):
+  """train(trace_cache=DIR) of the previous test's config again: init, chunk and evaluate
+  come from DIR, not one Python trace (the counters stay at zero), and the run is the plain
+  run's, bitwise. A file that is unreadable is traced again (a warning names it) and
+  rewritten; another config is another key, so it is traced."""
+  from pathlib import Path
+  run = tiny_run(tmp_path_factory)
+  cache = _trace_cache(tmp_path_factory)
+  if not Path(cache).is_dir():   # run alone: the previous test writes the cache
+    test_the_loop_one_chunk_ahead_logs_what_the_loop_that_waits_logs(tmp_path_factory,
+                                                                     monkeypatch)
+  again, counts, _ = counting_train(TINY, monkeypatch, seeds=SEEDS, trace_cache=cache)
+  assert dict(counts) == {}
+  note = again.time["trace_cache"]
+  assert note["programs"] == dict.fromkeys(PROGRAMS, "read")
+  assert strip_time(again.metrics) == strip_time(run.result.metrics)
+  np.testing.assert_array_equal(again.eval_returns, run.result.eval_returns)
+  assert again.time["time_breakdown"]["compile_chunk"] < run.result.time["time_breakdown"][
+      "compile_chunk"]
+  program = Path(note["directory"]) / "evaluate.program"
+  program.write_bytes(b"not a program")
+  with pytest.warns(UserWarning, match=f"{program} is unreadable"):
+    third, counts, _ = counting_train(TINY, monkeypatch, seeds=SEEDS, trace_cache=cache)
+  assert dict(counts) == {"evaluate": 1}
+  assert third.time["trace_cache"]["programs"] == {"init": "read", "chunk": "read",
+                                                   "evaluate": "traced"}
+  np.testing.assert_array_equal(third.eval_returns, run.result.eval_returns)
+  assert program.stat().st_size > 1000   # rewritten
+  # Another config, another key (its programs are not those of this one).
+  other = dataclasses.replace(TINY, seed=1)
+  assert (tracecache.run_key(json.dumps(dataclasses.asdict(other), sort_keys=True), seeds=SEEDS,
+                             factors=None, env_factors=None)
+          != Path(note["directory"]).name)
