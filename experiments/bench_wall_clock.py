@@ -12,9 +12,10 @@ own `wall_seconds`, `time_breakdown` and `seconds_to_first_chunk` (summary.json,
 swil_jax/runlog.py: TimeBreakdown), and the share of the post-compile wall in chunks:
 chunks / (wall_seconds less the setup, compile and init parts), `post_compile_share`. All
 runs of one invocation share a persistent compilation cache that starts empty
-(--compile-cache, default a fresh temporary directory), so a run's first copy compiles; with --repeat a second identical
-run follows, and `first_chunk_speedup` is the first copy's seconds_to_first_chunk over the
-second's. A run killed by --time-limit is recorded with `timed_out` and what its run
+(--compile-cache, default a fresh temporary directory; the CLI's trace cache lives inside
+it), so a run's first copy traces and compiles; with --repeat a second identical run
+follows, and `first_chunk_speedup` is the first copy's seconds_to_first_chunk over the
+second's (`trace_cache`, from summary.json: which programs each copy read or traced). A run killed by --time-limit is recorded with `timed_out` and what its run
 directory holds: its env steps, and the breakdown of its last metrics line (`partial`: the
 wall to that line, not to the kill). --sigterm-at S adds a run stopped by SIGTERM S seconds after its start
 (it finishes the chunk in flight, checkpoints it, exits 0) and its `--resume` to the end.
@@ -110,7 +111,7 @@ def run_once(args: list[str], *, work: Path, cache: str, time_limit: float,
     s = json.loads(summary_path.read_text())
     record.update({k: s.get(k) for k in ("env_steps", "wall_seconds", "time_breakdown",
                                          "seconds_to_first_chunk", "train_seconds",
-                                         "eval_return_mean_per_seed")})
+                                         "eval_return_mean_per_seed", "trace_cache")})
     record["chunk_share_post_compile"] = post_compile_share(s)
   elif (out / "metrics.jsonl").exists():   # killed or failed: how far it got, and the
     lines = (out / "metrics.jsonl").read_text().splitlines()   # breakdown to its last line
