@@ -80,8 +80,8 @@ def can_export() -> Optional[str]:
 
 
 def _avals(leaves: Sequence[Any]) -> list[tuple]:
-  return [(tuple(x.shape), str(x.dtype), bool(getattr(x, "weak_type", False)))
-          for x in leaves]
+  """(shape, dtype, weak type) of each leaf (an array or a Python scalar)."""
+  return [(tuple(a.shape), str(a.dtype), bool(a.weak_type)) for a in map(jax.typeof, leaves)]
 
 
 @dataclasses.dataclass
@@ -98,7 +98,7 @@ class Store:
     try:
       with open(self.path(name), "rb") as f:
         entry = pickle.load(f)
-    except FileNotFoundError:
+    except (FileNotFoundError, NotADirectoryError):
       return None
     except Exception as e:  # noqa: BLE001 -- an unreadable file is traced anew
       warnings.warn(f"trace cache: {self.path(name)} is unreadable ({type(e).__name__}); "

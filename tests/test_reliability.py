@@ -554,6 +554,11 @@ def test_sigkill_then_resume_reproduces_the_uninterrupted_run_bitwise(cli, full_
   rc, _, err = cli.run("--resume", "--out", part)
   assert rc == 0, (at_kill, err[-3000:])
   _assert_same_as_full(part, full)
+  # The resume traced nothing: its programs came from the CLI's trace cache, which the full
+  # run of the same config filled (swil_jax/tracecache.py), and it is the full run bitwise.
+  tc = json.loads((part / "summary.json").read_text())["trace_cache"]
+  assert tc["programs"] == dict.fromkeys(("init", "chunk", "evaluate"), "read"), tc
+  assert Path(tc["directory"]).parent.name == "swil_jax-traces"
   events = [json.loads(x) for x in (part / "events.jsonl").read_text().splitlines()]
   resumed = [e for e in events if "resumed_from_chunk" in e]
   assert len(resumed) == 1 and resumed[0]["resumed_from_chunk"] == max(at_kill[0]), at_kill

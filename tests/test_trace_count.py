@@ -85,14 +85,10 @@ def test_the_loop_one_chunk_ahead_logs_what_the_loop_that_waits_logs(tmp_path_fa
   """Without a run directory (no checkpoints) train() dispatches each chunk and its
   evaluation before it logs the previous chunk; the tiny run checkpoints every chunk, so it
   logs each before the next starts. Same programs, same keys: the same metrics lines and
-  eval returns, bitwise. And where the run's wall time went: every part, adding up to it.
-  This run also writes its programs to a trace cache (`_trace_cache`: the next test reads
-  them): run through their exported modules, they make the plain programs' numbers."""
+  eval returns, bitwise. And where the run's wall time went: every part, adding up to it."""
   run = tiny_run(tmp_path_factory)
-  ahead, counts, _ = counting_train(TINY, monkeypatch, seeds=SEEDS,
-                                    trace_cache=_trace_cache(tmp_path_factory))
+  ahead, counts, _ = counting_train(TINY, monkeypatch, seeds=SEEDS)
   assert dict(counts) == {"init": 1, "chunk": 1, "evaluate": 1}
-  assert ahead.time["trace_cache"]["programs"] == dict.fromkeys(PROGRAMS, "traced")
   assert strip_time(ahead.metrics) == strip_time(run.result.metrics)
   np.testing.assert_array_equal(ahead.eval_returns, run.result.eval_returns)
   # The time breakdown (summary.json's, here TrainResult.time): parts >= 0 but "other".
@@ -112,22 +108,22 @@ def test_the_loop_one_chunk_ahead_logs_what_the_loop_that_waits_logs(tmp_path_fa
 PROGRAMS = ("init", "chunk", "evaluate")
 
 
-def _trace_cache(tmp_path_factory) -> str:
-  return str(tmp_path_factory.getbasetemp() / "trace_cache")
-
-
+# The exported programs compile anew (another HLO than the plain programs'): ~50 s of the
+# suite's CPU, so slow-marked; tests/test_tracecache.py checks the same on a small program.
+@pytest.mark.slow
 def test_a_second_run_reads_its_programs_from_the_trace_cache_and_traces_none(
     tmp_path_factory, monkeypatch):
-  """train(trace_cache=DIR) of the previous test's config again: init, chunk and evaluate
-  come from DIR, not one Python trace (the counters stay at zero), and the run is the plain
-  run's, bitwise. A file that is unreadable is traced again (a warning names it) and
-  rewritten; another config is another key, so it is traced."""
+  """train(trace_cache=DIR) twice: the first traces init, chunk and evaluate once each and
+  writes them; the second reads all three, not one Python trace (the counters stay at
+  zero); both are the plain run's, bitwise. A file that is unreadable is traced again (a
+  warning names it) and rewritten; another config is another key."""
   from pathlib import Path
   run = tiny_run(tmp_path_factory)
-  cache = _trace_cache(tmp_path_factory)
-  if not Path(cache).is_dir():   # run alone: the previous test writes the cache
-    test_the_loop_one_chunk_ahead_logs_what_the_loop_that_waits_logs(tmp_path_factory,
-                                                                     monkeypatch)
+  cache = str(tmp_path_factory.mktemp("trace_cache"))
+  first, counts, _ = counting_train(TINY, monkeypatch, seeds=SEEDS, trace_cache=cache)
+  assert dict(counts) == {"init": 1, "chunk": 1, "evaluate": 1}
+  assert first.time["trace_cache"]["programs"] == dict.fromkeys(PROGRAMS, "traced")
+  assert strip_time(first.metrics) == strip_time(run.result.metrics)
   again, counts, _ = counting_train(TINY, monkeypatch, seeds=SEEDS, trace_cache=cache)
   assert dict(counts) == {}
   note = again.time["trace_cache"]
