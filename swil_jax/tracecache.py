@@ -132,9 +132,10 @@ class Program:
   `out_info(*args)`: its outputs' ShapeDtypeStructs; `compile(*args)`: compiles it for
   arguments like `args`; calling it runs the compiled program (compiling on the first
   call). With a `Store` the trace and lowering come from the store's file where one
-  matches `args` (else the function is exported and the file written); without one it is
-  `fn` (jit's trace, lower and compile; a call goes through jit's dispatch, which reuses
-  what `compile` compiled and places arguments as the layout's shardings ask).
+  matches `args` (else the function is exported and the file written); without one, or
+  where jax.export refuses the function (a warning; `not_exported` says why), it is `fn`
+  (jit's trace, lower and compile; a call goes through jit's dispatch, which reuses what
+  `compile` compiled and places arguments as the layout's shardings ask).
 
   Args:
     fn: the jitted function (a `Pipeline` field).
@@ -147,6 +148,7 @@ class Program:
                donate_first: bool = False):
     self.fn, self.name, self.store, self.donate_first = fn, name, store, donate_first
     self.hit: Optional[bool] = None   # whether the store held the program (None: no store)
+    self.not_exported: Optional[str] = None   # why jax.export refused it (then plain jit)
     self._traced: Any = None          # plain jit: fn.trace(...)
     self._entry: Optional[dict] = None   # store: the exported program and its trees
     self._exported: Any = None
@@ -165,7 +167,17 @@ class Program:
         and entry["in_avals"] == _avals(leaves)):
       self.hit = True
     else:
-      self.hit, entry = False, self._export(leaves, in_tree)
+      try:
+        entry = self._export(leaves, in_tree)
+      except Exception as e:  # noqa: BLE001 -- a program jax.export refuses runs as plain jit
+        self.not_exported = f"{type(e).__name__}: {str(e)[:300]}"
+        warnings.warn(f"trace cache: the {self.name} program could not be exported "
+                      f"({self.not_exported}); it is traced and compiled as plain jit, and "
+                      "the next run traces it again", stacklevel=3)
+        self.store = None
+        self._prepare(args)
+        return
+      self.hit = False
       self.store.write(self.name, entry)
     self._entry = entry
     self._exported = jax.export.deserialize(bytearray(entry["exported"]))

@@ -444,8 +444,10 @@ def _programs(cfg: TrainConfig, layout: sharding.Layout, pipe: Pipeline, *, seed
               tracecache.Program(pipe.evaluate, "evaluate", store))
   if timing is not None and note is not None:
     def state() -> dict:   # read when the summary is made: "read" from the cache, "traced"
-      return {**note, "programs": {p.name: {True: "read", False: "traced"}.get(p.hit)
-                                   for p in programs}} if store is not None else note
+      return {**note, "programs": {
+          p.name: (f"plain jit: {p.not_exported}" if p.not_exported else
+                   {True: "read", False: "traced"}.get(p.hit)) for p in programs}
+              } if store is not None else note
     timing.notes["trace_cache"] = state
   return programs
 

@@ -134,3 +134,23 @@ def test_the_run_key_changes_with_what_a_trace_reads(monkeypatch):
   others.append(tracecache.run_key(cfg, seeds=2, factors=None, env_factors=None))
   assert len({key, *others}) == len(others) + 1
   assert tracecache.can_export() is None   # flatbuffers is a dependency
+
+
+def test_a_program_that_jax_export_refuses_runs_as_plain_jit(tmp_path, monkeypatch):
+  """(seen possible: a custom call outside jax.export's allowlist) A warning, no file, the
+  plain program's results, and `not_exported` for summary.json's note."""
+  def refuse(*a, **k):
+    raise ValueError("Cannot serialize code with custom calls whose targets have no "
+                     "compatibility guarantees: some_kernel")
+  calls = collections.Counter()
+  plain = _run(tracecache.Program(_step(collections.Counter()), "step", None), n=2)
+  monkeypatch.setattr(jax.export, "export", refuse)
+  store = tracecache.Store(str(tmp_path), "key")
+  p = tracecache.Program(_step(calls), "step", store, donate_first=True)
+  with pytest.warns(UserWarning, match="the step program could not be exported .ValueError: "
+                                       "Cannot serialize"):
+    got = _run(p, n=2)
+  assert p.store is None and p.hit is None and "some_kernel" in p.not_exported
+  assert not store.path("step").exists() and calls["traces"] == 1
+  for a, b in zip(plain, got):
+    _assert_bitwise(a, b)
