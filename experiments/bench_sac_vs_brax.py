@@ -3,9 +3,12 @@
   python experiments/bench_sac_vs_brax.py --env halfcheetah --impl ours
   python experiments/bench_sac_vs_brax.py --env halfcheetah --impl brax --seed 1
   python experiments/bench_sac_vs_brax.py --render-only          # the figure and table
+  python experiments/bench_sac_vs_brax.py --env humanoid --impl ours --set num_envs=128 \
+      --set max_replay_size=100000                # one shared setting changed for both
 
 Both learners train on the env's own reward (MJX backend, episodes of 1000 steps) with the
-settings they share set equal (`SHARED`): envs, SAC updates per env step, batch, learning
+settings they share set equal (`SHARED`, with an env's own changes in `ENV_SHARED` and a
+call's in `--set KEY=VALUE`): envs, SAC updates per env step, batch, learning
 rates, network widths, replay size, prefill, discount, tau, running observation
 normalization, the evaluation (deterministic policy, `--eval-episodes` episodes, every
 `steps / (num_evals - 1)` env steps). What each keeps of its own (the differences this
@@ -23,7 +26,13 @@ benchmark measures):
          lecun_uniform init, softplus std + 0.001, truncated transitions left out of the
          critic loss.
 
-One call trains one (env, impl, variant) entry: all `--seeds` seeds in one vmapped program
+A learner setting is swept by `--set` (both impls, e.g. num_envs, max_replay_size,
+grad_updates_per_step for the UTD, batch_size, learning_rate, normalize_observations) and by
+`--variant` (ours only: critic layer norm, the critic's lr, the target entropy): an entry made
+with settings other than its env's is keyed `ENV/IMPL[/VARIANT]@KEY=VALUE,...`, and the table
+pairs ours with brax at the same settings.
+
+One call trains one (env, impl, variant, settings) entry: all `--seeds` seeds in one vmapped program
 for ours (`--cpu-devices` splits them over the cores as host devices), one seed for brax
 (run the seeds as separate processes, e.g. side by side, one core each with
 `--one-thread`). Each entry is merged into experiments/results/bench_sac_vs_brax_<platform>
@@ -48,13 +57,19 @@ ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "experiments" / "results"
 STEM = "bench_sac_vs_brax"
 # The benchmark's envs (one figure panel each, in this order) and their default env steps.
-DEFAULT_STEPS = {"hopper": 30_000, "walker2d": 50_000, "halfcheetah": 50_000, "ant": 50_000}
+DEFAULT_STEPS = {"hopper": 30_000, "walker2d": 50_000, "halfcheetah": 50_000, "ant": 50_000,
+                 "humanoid": 1_000_000}
 ENVS = tuple(DEFAULT_STEPS)
 
 # The settings both learners share (Brax's names; ours are mapped in `our_config`).
 SHARED = dict(num_envs=16, grad_updates_per_step=16, batch_size=256, learning_rate=3e-4,
               hidden=256, max_replay_size=100_000, min_replay_size=2048, discounting=0.99,
               tau=0.005, reward_scaling=1.0, normalize_observations=True)
+# An env's own changes to SHARED. humanoid: the learner of its env preset (16 envs, UTD 1, the
+# 1M replay: swil_jax/presets.py) on raw observations, at which our SAC learns humanoid; with
+# running normalization both SACs reach less there (../docs/imitation_check.md, "humanoid").
+ENV_SHARED: dict[str, dict[str, Any]] = {
+    "humanoid": {"max_replay_size": 1_000_000, "normalize_observations": False}}
 # Our SAC's own choices on top of SHARED: "defaults" keeps swil_jax.config.SACConfig's.
 VARIANTS: dict[str, dict[str, Any]] = {
     "defaults": {},
@@ -66,6 +81,12 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "policy-delay-1-softplus-std": {"policy_delay": 1, "policy_std": "softplus"},
     # Brax's prefill, by the initial policy (ours: uniform actions), with Brax's std
     "policy-prefill-softplus-std": {"prefill_actions": "policy", "policy_std": "softplus"},
+    # the learner settings swept on humanoid and ant: LayerNorm in the critics (MuJoCo
+    # Playground's SAC), the critic's lr of our SACConfig and the imitation check (1e-3),
+    # half the target entropy (Brax's -A/2)
+    "q-layer-norm": {"q_layer_norm": True},
+    "q-lr-1e-3": {"q_lr": 1e-3},
+    "target-entropy-0.5": {"target_entropy_scale": 0.5},
 }
 # VARIANTS' keys that are TrainConfig fields; the others are SACConfig's.
 TOP_LEVEL = ("prefill_actions",)
@@ -97,6 +118,10 @@ def parse(argv: Optional[list[str]] = None) -> argparse.Namespace:
   p.add_argument("--variant", default="defaults", choices=tuple(VARIANTS),
                  help="ours only: which of our SAC's own settings (VARIANTS)")
   p.add_argument("--steps", type=int, default=None, help="env steps (default: DEFAULT_STEPS)")
+  p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                 help="change one of the settings both learners share (SHARED's keys; the "
+                      "value read as JSON: --set num_envs=128 --set normalize_observations="
+                      "true); repeatable")
   p.add_argument("--seeds", type=int, default=2, help="ours: seeds vmapped in one program")
   p.add_argument("--seed", type=int, default=0, help="brax: the one seed of this call")
   p.add_argument("--num-evals", type=int, default=6, help="evals including the one at step 0")
@@ -122,21 +147,60 @@ def parse(argv: Optional[list[str]] = None) -> argparse.Namespace:
       p.error(f"--num-evals must be >= 2, got {args.num_evals}")
     if args.impl == "ours" and args.seeds % args.cpu_devices:
       p.error(f"--cpu-devices {args.cpu_devices} must divide --seeds {args.seeds}")
+    try:
+      args.settings = parse_sets(args.sets)
+    except ValueError as e:
+      p.error(str(e))
   return args
 
 
-def eval_every(steps: int, num_evals: int) -> int:
+def parse_sets(sets: list[str]) -> dict[str, Any]:
+  """`--set KEY=VALUE` strings as {key: value}: keys of SHARED, values JSON of the type of
+  SHARED's (an int where SHARED has an int, a float also from an int, a bool)."""
+  out: dict[str, Any] = {}
+  for item in sets:
+    key, eq, raw = item.partition("=")
+    if not eq or key not in SHARED:
+      raise ValueError(f"--set {item!r}: expected KEY=VALUE with KEY one of "
+                       f"{', '.join(sorted(SHARED))}")
+    try:
+      value = json.loads(raw)
+    except json.JSONDecodeError:
+      raise ValueError(f"--set {item!r}: {raw!r} is not a JSON value") from None
+    want = type(SHARED[key])
+    if want is float and type(value) is int:
+      value = float(value)
+    if type(value) is not want or (want is not bool and value <= 0):
+      kind = "true or false" if want is bool else f"a positive {want.__name__}"
+      raise ValueError(f"--set {item!r}: {key} takes {kind} (SHARED: {json.dumps(SHARED[key])})")
+    out[key] = value
+  return out
+
+
+def shared_for(env: str, settings: dict[str, Any]) -> dict[str, Any]:
+  """The settings both learners use on `env`: SHARED < ENV_SHARED[env] < `settings`."""
+  return {**SHARED, **ENV_SHARED.get(env, {}), **settings}
+
+
+def settings_tag(env: str, settings: dict[str, Any]) -> str:
+  """The entry key's suffix for settings other than the env's own ("" for none)."""
+  base = shared_for(env, {})
+  diff = {k: v for k, v in sorted(settings.items()) if base[k] != v}
+  return "@" + ",".join(f"{k}={json.dumps(v)}" for k, v in diff.items()) if diff else ""
+
+
+def eval_every(steps: int, num_evals: int, s: dict[str, Any]) -> int:
   """Env steps between evals after the prefill: Brax's epoch (SACPreset.steps_per_epoch),
-  so that both learners evaluate at the same env steps."""
-  prefill = -(-SHARED["min_replay_size"] // SHARED["num_envs"]) * SHARED["num_envs"]
-  per = (num_evals - 1) * SHARED["num_envs"]
-  return -(-(steps - prefill) // per) * SHARED["num_envs"]
+  so that both learners evaluate at the same env steps (`s`: shared_for's settings)."""
+  prefill = -(-s["min_replay_size"] // s["num_envs"]) * s["num_envs"]
+  per = (num_evals - 1) * s["num_envs"]
+  return -(-(steps - prefill) // per) * s["num_envs"]
 
 
 def our_config(env: str, steps: int, args: argparse.Namespace):
-  """Our TrainConfig with SHARED's settings and VARIANTS[args.variant] on top."""
+  """Our TrainConfig with shared_for's settings and VARIANTS[args.variant] on top."""
   from swil_jax.config import EnvConfig, SACConfig, TrainConfig
-  s = SHARED
+  s = shared_for(env, args.settings)
   width = (s["hidden"],) * 2
   sac = SACConfig(policy_lr=s["learning_rate"], q_lr=s["learning_rate"],
                   alpha_lr=3e-4, discount=s["discounting"], tau=s["tau"],
@@ -146,7 +210,7 @@ def our_config(env: str, steps: int, args: argparse.Namespace):
   change = dict(VARIANTS[args.variant])
   top = {k: change.pop(k) for k in TOP_LEVEL if k in change}
   sac = dataclasses.replace(sac, **change)
-  every = eval_every(steps, args.num_evals)
+  every = eval_every(steps, args.num_evals, s)
   return TrainConfig(**top,
       env=EnvConfig(name=env, backend="mjx", episode_length=1000), sac=sac, algo="sac",
       num_envs=s["num_envs"], utd_ratio=s["grad_updates_per_step"] / s["num_envs"],
@@ -169,8 +233,8 @@ def run_ours(env: str, steps: int, args: argparse.Namespace) -> dict:
           "config": dataclasses.asdict(cfg)}
 
 
-def brax_preset(steps: int, args: argparse.Namespace):
-  s = SHARED
+def brax_preset(env: str, steps: int, args: argparse.Namespace):
+  s = shared_for(env, args.settings)
   return _common().SACPreset(
       num_timesteps=steps, num_evals=args.num_evals, num_envs=s["num_envs"],
       batch_size=s["batch_size"], grad_updates_per_step=s["grad_updates_per_step"],
@@ -182,7 +246,7 @@ def brax_preset(steps: int, args: argparse.Namespace):
 
 
 def run_brax(env: str, steps: int, args: argparse.Namespace) -> dict:
-  preset = brax_preset(steps, args)
+  preset = brax_preset(env, steps, args)
   t0 = time.monotonic()
   with tempfile.TemporaryDirectory() as tmp:
     record = _common().train_expert(env, "sac", preset, tmp, seed=args.seed, preset_kind="bench")
@@ -202,8 +266,16 @@ def demo_return(env: str) -> float:
   return float(demos_lib.load_demos(str(ROOT / "data" / env)).episode_returns[0])
 
 
-def entry_key(env: str, impl: str, variant: str) -> str:
-  return f"{env}/{impl}" + ("" if impl == "brax" else f"/{variant}")
+def entry_key(env: str, impl: str, variant: str, settings: Optional[dict] = None) -> str:
+  return (f"{env}/{impl}" + ("" if impl == "brax" else f"/{variant}")
+          + settings_tag(env, settings or {}))
+
+
+def split_key(key: str) -> tuple[str, str, Optional[str], str]:
+  """entry_key's parts: (env, impl, variant or None for brax, settings tag)."""
+  name, at, tag = key.partition("@")
+  parts = name.split("/")
+  return parts[0], parts[1], parts[2] if len(parts) > 2 else None, at + tag
 
 
 def load(path: Path) -> dict:
@@ -217,7 +289,7 @@ def merge_entry(path: Path, key: str, entry: dict) -> dict:
   old = data["entries"].get(key)
   same = old is not None and json.loads(json.dumps(old["config"])) == json.loads(
       json.dumps(entry["config"]))   # compared as stored (tuples are lists in the file)
-  if key.split("/")[1] == "brax" and same and not set(old["seeds"]) & set(entry["seeds"]):
+  if split_key(key)[1] == "brax" and same and not set(old["seeds"]) & set(entry["seeds"]):
     by_step = {p["env_steps"]: p for p in old["curve"]}
     for p in entry["curve"]:
       q = by_step.setdefault(p["env_steps"], {"env_steps": p["env_steps"]})
@@ -229,6 +301,7 @@ def merge_entry(path: Path, key: str, entry: dict) -> dict:
                  wall_s=old["wall_s"] + entry["wall_s"], runs=old.get("runs", []) + entry["runs"])
   data["entries"][key] = entry
   data["shared"] = SHARED
+  data["env_shared"] = ENV_SHARED
   path.parent.mkdir(parents=True, exist_ok=True)
   fileio.atomic_write(path, json.dumps(data, indent=1))
   return data
@@ -256,31 +329,34 @@ def interp(xs: list[int], ys: list[float], x: float) -> Optional[float]:
 
 
 def table(data: dict) -> str:
-  """ours / brax at each of ours' eval steps (brax interpolated), per env and variant."""
-  rows = ["| env | ours variant | env steps | ours (per seed) | brax (per seed, interp.) | "
-          "ours / brax |", "|---|---|---|---|---|---|"]
-  for env in ENVS:
-    brax = data["entries"].get(f"{env}/brax")
-    if brax is None:
+  """ours / brax at each of ours' eval steps (brax interpolated), per env, settings and
+  variant: each of ours' entries beside brax's entry of the same env and settings."""
+  rows = ["| env | settings | ours variant | env steps | ours (per seed) | "
+          "brax (per seed, interp.) | ours / brax |", "|---|---|---|---|---|---|---|"]
+  keys = sorted(data["entries"], key=lambda k: (ENVS.index(split_key(k)[0]), split_key(k)[3],
+                                                 list(VARIANTS).index(split_key(k)[2])
+                                                 if split_key(k)[2] in VARIANTS else -1))
+  for key in keys:
+    env, impl, variant, tag = split_key(key)
+    brax = data["entries"].get(f"{env}/brax{tag}")
+    if impl != "ours" or brax is None:
       continue
+    ours = data["entries"][key]
     norm = data["demo_return"][env]
     bx, by = mean_curve(brax, norm)
     per_seed_b = [[p["env_steps"], [v / norm for v in p["eval_return"]]] for p in brax["curve"]]
-    for variant in VARIANTS:
-      ours = data["entries"].get(f"{env}/ours/{variant}")
-      if ours is None:
-        continue
-      for p in ours["curve"]:
-        x = p["env_steps"]
-        o = [v / norm for v in p["eval_return"]]
-        b = interp(bx, by, x)
-        bs = [interp([q[0] for q in per_seed_b], [q[1][i] for q in per_seed_b], x)
-              for i in range(len(brax["seeds"]))] if b is not None else []
-        om = sum(o) / len(o)
-        ratio = f"{om / b:.2f}" if b is not None and b > 0.02 else "-"
-        rows.append(f"| {env} | {variant} | {x} | {om:.2f} ({', '.join(f'{v:.2f}' for v in o)})"
-                    f" | {'-' if b is None else f'{b:.2f}'} "
-                    f"({', '.join('-' if v is None else f'{v:.2f}' for v in bs)}) | {ratio} |")
+    for p in ours["curve"]:
+      x = p["env_steps"]
+      o = [v / norm for v in p["eval_return"]]
+      b = interp(bx, by, x)
+      bs = [interp([q[0] for q in per_seed_b], [q[1][i] for q in per_seed_b], x)
+            for i in range(len(brax["seeds"]))] if b is not None else []
+      om = sum(o) / len(o)
+      ratio = f"{om / b:.2f}" if b is not None and b > 0.02 else "-"
+      rows.append(f"| {env} | {tag[1:] or 'shared'} | {variant} | {x} | "
+                  f"{om:.2f} ({', '.join(f'{v:.2f}' for v in o)})"
+                  f" | {'-' if b is None else f'{b:.2f}'} "
+                  f"({', '.join('-' if v is None else f'{v:.2f}' for v in bs)}) | {ratio} |")
   return "\n".join(rows)
 
 
@@ -299,22 +375,28 @@ def figure(data: dict, path: Path) -> None:
   colors = {"brax": "k", "defaults": "tab:red", "policy-delay-1": "tab:blue",
             "policy-delay-1-entropy-0.5": "tab:green", "softplus-std": "tab:purple",
             "policy-delay-1-softplus-std": "tab:orange",
-            "policy-prefill-softplus-std": "tab:brown"}
+            "policy-prefill-softplus-std": "tab:brown", "q-layer-norm": "tab:cyan",
+            "q-lr-1e-3": "tab:olive", "target-entropy-0.5": "tab:pink"}
+  styles = ["-", "--", "-.", ":"]
   for ax, env in zip(axes[0], envs):
     norm = data["demo_return"][env]
+    tags = sorted({split_key(k)[3] for k in data["entries"] if split_key(k)[0] == env})
     for key, entry in sorted(data["entries"].items()):
-      if not key.startswith(env + "/"):
+      _, impl, variant, tag = split_key(key)
+      if split_key(key)[0] != env:
         continue
-      label = "brax" if key.endswith("/brax") else f"ours {key.split('/')[2]}"
-      color = colors["brax" if key.endswith("/brax") else key.split("/")[2]]
+      label = ("brax" if impl == "brax" else f"ours {variant}") + (f" {tag[1:]}" if tag else "")
+      color = colors.get("brax" if impl == "brax" else variant, "tab:gray")
+      style = styles[tags.index(tag) % len(styles)]
       for i in range(len(entry["seeds"])):
         pts = [(p["env_steps"], p["eval_return"][i]) for p in entry["curve"]
                if i < len(p["eval_return"]) and p["eval_return"][i] is not None]
-        ax.plot([a for a, _ in pts], [b / norm for _, b in pts], color=color, alpha=0.3, lw=0.8)
+        ax.plot([a for a, _ in pts], [b / norm for _, b in pts], color=color, ls=style,
+                alpha=0.3, lw=0.8)
       xs, ys = mean_curve(entry, norm)
-      ax.plot(xs, ys, color=color, lw=2, label=label)
+      ax.plot(xs, ys, color=color, ls=style, lw=2, label=label)
     if env == "halfcheetah" and CLEANRL_HALFCHEETAH:
-      last = max(p["env_steps"] for k, e in data["entries"].items() if k.startswith(env + "/")
+      last = max(p["env_steps"] for k, e in data["entries"].items() if split_key(k)[0] == env
                  for p in e["curve"])
       ref = [(a, b) for a, b in CLEANRL_HALFCHEETAH if a <= last * 1.05]
       ax.plot([a for a, _ in ref], [b / norm for _, b in ref], "k:", lw=1.5,
@@ -373,10 +455,11 @@ def main(argv: Optional[list[str]] = None) -> int:
                       capture_output=True, text=True).stdout.strip():
       origin["uncommitted_changes"] = True
     entry = (run_ours if args.impl == "ours" else run_brax)(args.env, steps, args)
+    entry["settings"] = shared_for(args.env, args.settings)
     entry["runs"] = [{"command": " ".join(["python", *sys.argv]),
                       "wall_s": round(time.monotonic() - t0, 1), **origin}]
     merge_entry(results / f"{STEM}_{platform}.json",
-                entry_key(args.env, args.impl, args.variant), entry)
+                entry_key(args.env, args.impl, args.variant, args.settings), entry)
   print(render(results, platform))
   return 0
 

@@ -18,11 +18,16 @@
 # come from whichever of the two has the better best deterministic eval (the
 # other one if that gives no full 1000-step episodes).
 # Override with JOBS="hopper:sac ant:ppo". One job failing loses nothing else.
+# A second demo set from other experts (another training seed of the same trainer), so a
+# configuration is checked on demos it was not tuned on:
+#   SEED=1 JOBS="humanoid:ppo ant:ppo" DATA_AS=data/second bash experiments/gpu_experts.sh
+# SEED goes to every training job (train_expert.py --seed); DATA_AS is where the demos
+# unpack (data/second/<env>/, passed to the check as --demos data/second/<env>).
 #
 # Results in $OUT (at most 8 files of <= 16 MB come back):
 #   summary.json          per job: status, steps, best/final eval, timings, sps,
 #                         curve; per env: chosen expert, demo return/size, rc.
-#   experts.tar.gz        data/<env>/ (demos.npz, metadata.json, expert_policy/),
+#   experts.tar.gz        $DATA_AS/<env>/ (default data/<env>/: demos.npz, metadata.json, expert_policy/),
 #                         runs/experts/<env>_<algo>/, runs/gpu_logs/; split
 #                         into experts.tar.gz.part00, part01, ... if > 15 MB
 #                         (cat experts.tar.gz.part* > experts.tar.gz). Expect
@@ -40,6 +45,8 @@ DEADLINE_S=${DEADLINE_S:-545}
 DEMO_EPISODES=${DEMO_EPISODES:-10}
 DEMO_ENVS=${DEMO_ENVS:-64}
 PY=${PY:-python3}
+SEED=${SEED:-0}
+DATA_AS=${DATA_AS:-data}
 # For a CPU dry run of this script: PRESET=cpu BACKEND=positional DEMO_LEN=100.
 PRESET=${PRESET:-gpu}
 BACKEND=${BACKEND:-mjx}
@@ -65,7 +72,7 @@ log() { echo "[gpu_experts $(elapsed)s] $*" | tee -a "$LOGS/driver.log"; }
 
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv \
   > "$LOGS/nvidia-smi.csv" 2>&1 || true
-log "jobs: $JOBS; budget ${TRAIN_BUDGET_S}s, timeout ${TRAIN_TIMEOUT_S}s, deadline ${DEADLINE_S}s"
+log "jobs: $JOBS; seed $SEED; demos unpack as $DATA_AS/<env>; budget ${TRAIN_BUDGET_S}s, timeout ${TRAIN_TIMEOUT_S}s, deadline ${DEADLINE_S}s"
 
 ENVS=$(for j in $JOBS; do echo "${j%%:*}"; done | awk '!seen[$0]++' | tr '\n' ' ')
 
@@ -77,7 +84,7 @@ run_env() {  # trains every job of one env in parallel, then makes its demos
     (
       timeout -k 10 "$TRAIN_TIMEOUT_S" "$PY" experiments/train_expert.py \
         --env "$env" --algo "$algo" --preset "$PRESET" --backend "$BACKEND" \
-        --budget-s "$TRAIN_BUDGET_S" \
+        --budget-s "$TRAIN_BUDGET_S" --seed "$SEED" \
         --out "runs/experts/${env}_${algo}" \
         > "$LOGS/train_${env}_${algo}.log" 2>&1
       echo $? > "$LOGS/train_${env}_${algo}.rc"
@@ -185,10 +192,10 @@ EOF
 log "summary written (rc $?)"
 
 # Demos were written to runs/data/<env> (so a stale data/<env> in this tree can
-# never pass for a fresh one); they unpack as data/<env>.
+# never pass for a fresh one); they unpack as $DATA_AS/<env>.
 pack=(runs/experts "$LOGS")
 [ -d runs/data ] && pack+=(runs/data)
-tar czf "$OUT/experts.tar.gz" --transform 's,^runs/data,data,' "${pack[@]}" \
+tar czf "$OUT/experts.tar.gz" --transform "s,^runs/data,$DATA_AS," "${pack[@]}" \
   2>> "$LOGS/driver.log"
 size=$(stat -c %s "$OUT/experts.tar.gz")
 if [ "$size" -gt $((15 * 1024 * 1024)) ]; then

@@ -20,7 +20,9 @@
 #        own JSON under sac/<env>-<impl>-<variant or seed>/, all packed into $OUT/sac.tgz
 #        with the logs (merge the JSONs with --merge). OURS replaces the list of our variants
 #        (e.g. OURS="policy-delay-1" runs no defaults), BRAX_SEEDS that of Brax's seeds
-#        (BRAX_SEEDS= runs none).
+#        (BRAX_SEEDS= runs none). SETS="num_envs=128 max_replay_size=100000" changes settings
+#        both learners share (bench_sac_vs_brax.py --set), e.g. humanoid's learner sweep:
+#        STEPS=1000000 OURS="defaults q-layer-norm" bash experiments/gpu_session.sh sac humanoid
 #
 # A GPU machine with network: `pip install -e ".[test]" "jax[cuda12]==0.10.2"` (README) and run
 # this script. A GPU machine without network, with Python 3.12 and a CUDA jax preinstalled
@@ -99,6 +101,7 @@ case "$what" in
     export XLA_PYTHON_CLIENT_PREALLOCATE=false
     R=/tmp/res/sac; mkdir -p "$R"
     B="timeout -k 10 ${CELL_S:-540} python3 experiments/bench_sac_vs_brax.py --steps ${STEPS:-100000}"
+    for kv in ${SETS:-}; do B="$B --set $kv"; done
     for env in ${1//,/ }; do
       for v in ${OURS-defaults ${VARIANTS:-policy-delay-1}}; do
         $B --env "$env" --impl ours --variant "$v" --results "$R/$env-ours-$v" \

@@ -223,3 +223,42 @@ def test_provenance_takes_the_carried_commit_and_says_whether_the_tree_is_clean(
   assert p["commit"] == head and isinstance(p["tree_clean"], bool)
   monkeypatch.setenv("SWIL_COMMIT", "b555e4f2a78a558ec0955ad7ff563cba2f66c3b7")
   assert common.provenance()["commit"] == "b555e4f2a78a558ec0955ad7ff563cba2f66c3b7"
+
+
+def test_bench_sac_vs_brax_pairs_ours_with_brax_at_the_same_settings():
+  """experiments/bench_sac_vs_brax.py: an entry made with `--set` is keyed by the settings
+  that differ from its env's, and the table sets each of ours beside brax's entry of the
+  same env and settings (eval return / demos' return, ratio of the means)."""
+  from experiments import bench_sac_vs_brax as b
+  settings = b.parse_sets(["num_envs=128", "learning_rate=1e-3"])
+  assert settings == {"num_envs": 128, "learning_rate": 0.001}
+  # humanoid's own settings tag nothing; a setting equal to the env's own is left out
+  assert b.entry_key("humanoid", "ours", "defaults", {"max_replay_size": 1_000_000}) == \
+      "humanoid/ours/defaults"
+  key = b.entry_key("humanoid", "ours", "q-layer-norm", settings)
+  assert key == "humanoid/ours/q-layer-norm@learning_rate=0.001,num_envs=128"
+  assert b.split_key(key) == ("humanoid", "ours", "q-layer-norm",
+                              "@learning_rate=0.001,num_envs=128")
+  tag = b.settings_tag("humanoid", settings)
+  assert b.shared_for("humanoid", settings)["max_replay_size"] == 1_000_000
+  # 16 envs, prefill 2048: 10 evals after it over 1M steps, whole 16-env iterations
+  assert b.eval_every(1_000_000, 11, b.shared_for("humanoid", {})) == 99808
+
+  def entry(points):
+    return {"seeds": list(range(len(points[0][1]))), "config": {},
+            "curve": [{"env_steps": x, "eval_return": r} for x, r in points]}
+  data = {"demo_return": {"humanoid": 1000.0}, "entries": {
+      "humanoid/brax": entry([(100, [100.0]), (300, [500.0])]),
+      "humanoid/ours/defaults": entry([(200, [200.0, 400.0])]),
+      f"humanoid/brax{tag}": entry([(200, [600.0])]),
+      key: entry([(200, [300.0])])}}
+  rows = b.table(data).splitlines()[2:]
+  assert rows == [
+      "| humanoid | shared | defaults | 200 | 0.30 (0.20, 0.40) | 0.30 (0.30) | 1.00 |",
+      "| humanoid | learning_rate=0.001,num_envs=128 | q-layer-norm | 200 | 0.30 (0.30) | "
+      "0.60 (0.60) | 0.50 |"]
+  for bad, says in (("num_env=3", "KEY one of"), ("num_envs=1.5", "a positive int"),
+                    ("normalize_observations=1", "true or false"), ("tau=x", "not a JSON")):
+    r = subprocess.run([sys.executable, "experiments/bench_sac_vs_brax.py", "--env", "humanoid",
+                        "--impl", "ours", "--set", bad], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 2 and says in r.stderr, (bad, r.stderr)
