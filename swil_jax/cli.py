@@ -134,6 +134,11 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--no-compile-cache", action="store_true", dest="no_compile_cache",
                  help="trace and compile every program, with no persistent compilation "
                       "or trace cache")
+  p.add_argument("--compile-ahead", action="store_true", dest="compile_ahead",
+                 help="compile the chunk and evaluation programs on a background thread "
+                      "while init compiles and runs (one device; the same numbers). On a "
+                      "2-core CPU it was slower (the compiles share the cores); "
+                      "experiments/bench_wall_clock.py measures it on a device")
   p.add_argument("--distributed", action="store_true",
                  help="multi-process run: jax.distributed.initialize() (auto-detects SLURM/OMPI; "
                       "also done when JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES, JAX_PROCESS_ID "
@@ -144,7 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 # Flags that are not config fields (config flags are only in the namespace when given).
 _CLI_ONLY = ("preset", "seeds", "out", "resume", "config", "wandb", "no_progress", "distributed",
-             "controls", "cpu_devices", "compile_cache", "no_compile_cache")
+             "controls", "cpu_devices", "compile_cache", "no_compile_cache", "compile_ahead")
 
 # The environment variable that sets the CLI's compilation cache directory ("" turns it off).
 COMPILE_CACHE_ENV = "SWIL_COMPILE_CACHE"
@@ -275,7 +280,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                              env_reward_factors=env_reward_factors, out_dir=ns.out,
                              resume=ns.resume, cpu_devices=ns.cpu_devices,
                              progress=not ns.no_progress, wandb=ns.wandb,
-                             trace_cache=trace_cache_dir(cache))
+                             trace_cache=trace_cache_dir(cache),
+                             compile_ahead=ns.compile_ahead)
   except (ConfigError, FileExistsError, DemoError, CheckpointError) as e:
     parser.exit(2, f"error: {e}\n")
   except train_lib.TrainingDiverged as e:

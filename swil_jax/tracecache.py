@@ -202,19 +202,28 @@ class Program:
         jax.ShapeDtypeStruct(a.shape, a.dtype, weak_type=a.weak_type)
         for a in self._exported.out_avals])
 
-  def compile(self, *args) -> None:
-    """Compiles the program for arguments like `args` (the compilation cache's entry where
-    it holds one)."""
-    if self._compiled is not None:
-      return
+  def lower(self, *args) -> Any:
+    """Traces (or reads) and lowers the program for arguments like `args` (arrays, or
+    ShapeDtypeStructs of them); returns jax's `Lowered`, for `compile_lowered`. Tracing
+    reads the calling thread's JAX config, so it runs on the caller's thread; the compile
+    that follows may run on another (XLA compiles without holding the GIL)."""
     self._prepare(args)
     if self.store is None:
-      self._compiled = self._traced.lower().compile()
-      return
+      return self._traced.lower()
     leaves = jax.tree.leaves(args)
     n_donated = len(jax.tree.leaves(args[0])) if self.donate_first else 0
-    self._compiled = jax.jit(self._exported.call, donate_argnums=tuple(range(n_donated))
-                             ).lower(*leaves).compile()
+    return jax.jit(self._exported.call, donate_argnums=tuple(range(n_donated))).lower(*leaves)
+
+  def compile_lowered(self, lowered: Any) -> None:
+    """Compiles what `lower` returned (the compilation cache's entry where it holds one);
+    later calls run it."""
+    if self._compiled is None:
+      self._compiled = lowered.compile()
+
+  def compile(self, *args) -> None:
+    """Compiles the program for arguments like `args` (`lower`, then `compile_lowered`)."""
+    if self._compiled is None:
+      self.compile_lowered(self.lower(*args))
 
   def __call__(self, *args) -> Any:
     if self.store is None:   # jit's dispatch: it reuses the program compile() made

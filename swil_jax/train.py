@@ -14,6 +14,7 @@ import math
 import numbers
 import os
 import sys
+import threading
 import time
 from typing import Any, Callable, NamedTuple, Optional, Sequence
 
@@ -210,7 +211,8 @@ def train(cfg: TrainConfig, *, seeds: int = 1, reward_factors: Optional[Sequence
           out_dir: Optional[str] = None,
           resume: bool = False, progress: bool = False, stop_after_chunks: Optional[int] = None,
           wandb: bool = False, devices: Optional[Sequence[Any]] = None,
-          cpu_devices: Optional[int] = None, trace_cache: Optional[str] = None) -> TrainResult:
+          cpu_devices: Optional[int] = None, trace_cache: Optional[str] = None,
+          compile_ahead: bool = False) -> TrainResult:
   """Trains `seeds` seeds of `cfg` in one vmapped program.
 
   Args:
@@ -248,6 +250,11 @@ def train(cfg: TrainConfig, *, seeds: int = 1, reward_factors: Optional[Sequence
       later run of the same configuration reads them instead of tracing and lowering its
       Python again (the CLI's: `<compile cache>/swil_jax-traces`). None: trace them.
       Used on one device; summary.json's `trace_cache` says what it did.
+    compile_ahead: compile the chunk and evaluation programs on a background thread while
+      init compiles and runs (`_CompileAhead`; one device of one process, else ignored).
+      The same programs and numbers; summary.json's `compile_ahead` gives each compile's
+      seconds. Off by default: on a 2-core CPU the concurrent compiles share the cores
+      and the first chunk came later (experiments/results/README.md).
   Returns:
     TrainResult with final state, per-seed policy params, metrics and final eval.
   Raises:
@@ -268,8 +275,8 @@ def train(cfg: TrainConfig, *, seeds: int = 1, reward_factors: Optional[Sequence
                        env_reward_factors=env_reward_factors, out_dir=out_dir,
                        resume=resume, progress=progress,
                        stop_after_chunks=stop_after_chunks, wandb=wandb, devices=devices,
-                       cpu_devices=cpu_devices, trace_cache=trace_cache, stop=stop,
-                       lock=lock)
+                       cpu_devices=cpu_devices, trace_cache=trace_cache,
+                       compile_ahead=compile_ahead, stop=stop, lock=lock)
 
 
 def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequence[float]],
@@ -277,8 +284,8 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequen
                 out_dir: Optional[str], resume: bool,
                 progress: bool, stop_after_chunks: Optional[int], wandb: bool,
                 devices: Optional[Sequence[Any]], cpu_devices: Optional[int],
-                trace_cache: Optional[str], stop: preempt.StopOnSignal,
-                lock: runlock.RunLock) -> TrainResult:
+                trace_cache: Optional[str], compile_ahead: bool,
+                stop: preempt.StopOnSignal, lock: runlock.RunLock) -> TrainResult:
   """train()'s steps, in order: every check that needs no build (config, factors, run
   directory, demos: `_claim_run_dir`), the program (`_build`), the memory check, the state
   (`_restore_or_init`), the compiled chunk and evaluation, the chunks (`_run_chunks`), the
@@ -309,23 +316,31 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequen
                        cpu_devices=cpu_devices)
          if out_dir else None)
   timing.add("setup", time.perf_counter() - timing.start)
+  ahead = _compile_ahead(prog, abstract, timing) if compile_ahead else None
   state, start_chunk, lines = _restore_or_init(prog, run, abstract, resume=resume,
                                                timing=timing)
   if run is not None:   # for the disk-full messages
     run.state_bytes = runlog.state_bytes(state)
   with timing.part("compile_chunk"):
-    prog.chunk.compile(state, prog.experts)
-  # (the evaluation program is compiled by _run_chunks while the first chunk runs)
+    if ahead is not None:
+      ahead.wait("chunk")
+    else:
+      prog.chunk.compile(state, prog.experts)
+  # (without `ahead`, _run_chunks compiles the evaluation program while the first chunk runs)
 
   state, returns, done = _run_chunks(prog, state, lines, run, runs=runs,
                                      start_chunk=start_chunk, stop=stop,
                                      stop_after_chunks=stop_after_chunks, progress=progress,
-                                     arms=(factors, env_factors, seeds), timing=timing)
+                                     arms=(factors, env_factors, seeds), timing=timing,
+                                     ahead=ahead)
   sched = prog.pipe.schedule
   if stop.requested and done < sched.num_chunks:
     _stop_at_boundary(stop, run, state, done, sched)   # raises TrainingStopped
   if returns is None and start_chunk >= sched.num_chunks:
     # Resumed a finished run (e.g. killed while saving the policy): redo its final eval.
+    if ahead is not None:
+      with timing.part("compile_evaluate"):
+        ahead.wait("evaluate")
     with timing.part("evaluations"):
       returns = _evaluate(prog, state, sched.num_chunks)
 
@@ -452,6 +467,65 @@ def _programs(cfg: TrainConfig, layout: sharding.Layout, pipe: Pipeline, *, seed
   return programs
 
 
+class _CompileAhead:
+  """Programs lowered on the calling thread, then compiled one after another on a
+  background thread while the caller restores, or compiles and runs init. XLA compiles
+  without holding the GIL, so where the compiles do not compete for the same cores the
+  run's start costs about the longer of init's compile and the chunk's rather than their
+  sum, and the evaluation's compile stays off the path to the first chunk; on a 2-core
+  CPU they do compete (XLA's CPU compile already uses both), and the first chunk came
+  later (train(compile_ahead=)). Lowering (tracing) stays on the caller's thread, whose
+  JAX config it reads; a program is compiled for ShapeDtypeStructs of its arguments
+  (init's abstract output state), which on a one-device layout is the program the call
+  with the arrays uses.
+
+  `wait(name)` blocks until that program is compiled (raising its compile's error there);
+  `seconds[name]`: each compile's own duration (summary.json's `compile_ahead`), beside the
+  time_breakdown's compile_<name>, which holds the caller's lowering and its wait only.
+  """
+
+  def __init__(self, programs: Sequence[tuple[tracecache.Program, tuple]], timing: Any):
+    self.seconds: dict[str, float] = {}
+    self._done = {p.name: threading.Event() for p, _ in programs}
+    self._errors: dict[str, BaseException] = {}
+    lowered = []
+    for p, args in programs:
+      with timing.part(f"compile_{p.name}"):
+        lowered.append((p, p.lower(*args)))
+    # A daemon: a run that fails before it needs a program does not wait for its compile.
+    threading.Thread(target=self._compile, args=(lowered,), name="swil_jax-compile",
+                     daemon=True).start()
+
+  def _compile(self, lowered: list) -> None:
+    for p, lo in lowered:
+      t = time.perf_counter()
+      try:
+        p.compile_lowered(lo)
+      except BaseException as e:  # noqa: BLE001 -- raised on the caller's thread by wait()
+        self._errors[p.name] = e
+      finally:
+        self.seconds[p.name] = time.perf_counter() - t
+        self._done[p.name].set()
+
+  def wait(self, name: str) -> None:
+    self._done[name].wait()
+    if name in self._errors:
+      raise self._errors[name]
+
+
+def _compile_ahead(prog: _Program, abstract: Any, timing: Any) -> Optional[_CompileAhead]:
+  """train(compile_ahead=True): the chunk and evaluation programs compiling in the
+  background (`_CompileAhead`) on a one-device layout of one process; None on the others, whose programs are compiled for
+  the placed state's shardings (train() then compiles them in turn). `timing.notes
+  ["compile_ahead"]` (summary.json): each background compile's seconds."""
+  if prog.layout.mode != "single" or jax.process_count() > 1:
+    return None
+  ahead = _CompileAhead([(prog.chunk, (abstract, prog.experts)),
+                         (prog.evaluate, (abstract, _eval_keys(prog, 0)))], timing)
+  timing.notes["compile_ahead"] = lambda: {k: round(v, 3) for k, v in ahead.seconds.items()}
+  return ahead
+
+
 def _restore_or_init(prog: _Program, run: Any, abstract: Any, *, resume: bool,
                      timing: Any) -> tuple[LearnerState, int, list[dict]]:
   """(state, chunks already done, their metrics lines): the newest readable checkpoint of
@@ -538,16 +612,17 @@ class _InFlight(NamedTuple):
 
 def _dispatch(prog: _Program, state: LearnerState, chunk: int, *,
               evaluate: bool, timing: Any,
-              after_chunk: Callable[[LearnerState], None]) -> tuple[LearnerState, _InFlight]:
+              after_chunk: Callable[[LearnerState, bool], None]
+              ) -> tuple[LearnerState, _InFlight]:
   """Dispatches chunk `chunk` + 1 on `state` and, when `evaluate`, the evaluation of the
-  state it makes; waits for neither (JAX's asynchronous dispatch). `after_chunk(state)`
-  runs on the host between the two, while the chunk runs. The chunk donates its input
+  state it makes; waits for neither (JAX's asynchronous dispatch). `after_chunk(state,
+  evaluate)` runs on the host between the two, while the chunk runs. The chunk donates its input
   state: what the host reads of it later is in the returned _InFlight."""
   timing.first_chunk()
   t = time.perf_counter()
   state, m = prog.chunk(state, prog.experts)
   steps = jnp.copy(state.env_steps)
-  after_chunk(state)
+  after_chunk(state, evaluate)
   returns, t_eval = None, None
   if evaluate:
     t_eval = time.perf_counter()
@@ -613,7 +688,8 @@ def _run_chunks(prog: _Program, state: LearnerState, lines: list[dict], run: Any
                 *, runs: int, start_chunk: int, stop: preempt.StopOnSignal,
                 stop_after_chunks: Optional[int], progress: bool,
                 arms: tuple[Optional[tuple[float, ...]], Optional[tuple[float, ...]], int],
-                timing: Any) -> tuple[LearnerState, Optional[np.ndarray], int]:
+                timing: Any, ahead: Optional[_CompileAhead] = None
+                ) -> tuple[LearnerState, Optional[np.ndarray], int]:
   """The host loop: one compiled chunk after another until the schedule's end, a stop
   signal or `stop_after_chunks`, one chunk ahead of the host.
 
@@ -631,7 +707,8 @@ def _run_chunks(prog: _Program, state: LearnerState, lines: list[dict], run: Any
   chunks run. A stop signal ends the loop at the boundary of the last chunk dispatched. The
   evaluation keys and programs are those of a loop that waits for each chunk, so the
   metrics lines are the same numbers. Returns (state, last eval returns or None, chunks
-  done); on an error the save in flight is waited for (its own error dropped).
+  done); on an error the save in flight is waited for (its own error dropped). The
+  evaluation program comes from `ahead` where it compiles there.
   """
   from swil_jax import runlog
   sched = prog.pipe.schedule
@@ -674,13 +751,18 @@ def _run_chunks(prog: _Program, state: LearnerState, lines: list[dict], run: Any
 
   eval_compiled = False
 
-  def compile_evaluate(s: LearnerState) -> None:
+  def compile_evaluate(s: LearnerState, evaluating: bool) -> None:
     """Compiles the evaluation program once, after the first chunk's dispatch: its compile
-    overlaps that chunk instead of delaying it (later calls of prog.evaluate reuse it)."""
+    overlaps that chunk instead of delaying it (later calls of prog.evaluate reuse it).
+    With `ahead`, waits for its compile there before the first evaluation only: the
+    chunks before it run while it compiles."""
     nonlocal eval_compiled
-    if not eval_compiled:
+    if not eval_compiled and (ahead is None or evaluating):
       with timing.part("compile_evaluate"):
-        prog.evaluate.compile(s, _eval_keys(prog, 0))
+        if ahead is not None:
+          ahead.wait("evaluate")
+        else:
+          prog.evaluate.compile(s, _eval_keys(prog, 0))
       eval_compiled = True
 
   flight: Optional[_InFlight] = None

@@ -85,12 +85,18 @@ def test_the_loop_one_chunk_ahead_logs_what_the_loop_that_waits_logs(tmp_path_fa
   """Without a run directory (no checkpoints) train() dispatches each chunk and its
   evaluation before it logs the previous chunk; the tiny run checkpoints every chunk, so it
   logs each before the next starts. Same programs, same keys: the same metrics lines and
-  eval returns, bitwise. And where the run's wall time went: every part, adding up to it."""
+  eval returns, bitwise. And where the run's wall time went: every part, adding up to it.
+  Here (train(compile_ahead=True)) the chunk and evaluation programs compile on a background
+  thread while init compiles, for ShapeDtypeStructs of the state; the tiny run compiled
+  them in turn on the main thread: the same programs."""
   run = tiny_run(tmp_path_factory)
-  ahead, counts, _ = counting_train(TINY, monkeypatch, seeds=SEEDS)
+  ahead, counts, _ = counting_train(TINY, monkeypatch, seeds=SEEDS, compile_ahead=True)
   assert dict(counts) == {"init": 1, "chunk": 1, "evaluate": 1}
   assert strip_time(ahead.metrics) == strip_time(run.result.metrics)
   np.testing.assert_array_equal(ahead.eval_returns, run.result.eval_returns)
+  background = ahead.time["compile_ahead"]
+  assert set(background) == {"chunk", "evaluate"} and min(background.values()) > 0
+  assert "compile_ahead" not in run.result.time
   # The time breakdown (summary.json's, here TrainResult.time): parts >= 0 but "other".
   t = ahead.time
   parts = t["time_breakdown"]
@@ -103,6 +109,19 @@ def test_the_loop_one_chunk_ahead_logs_what_the_loop_that_waits_logs(tmp_path_fa
   assert [m["chunk_seconds"] > 0 and m["eval_seconds"] >= 0 for m in ahead.metrics] == [True] * 3
   assert parts["chunks"] == sum(m["chunk_seconds"] for m in ahead.metrics)
   assert not any("checkpoint_seconds" in m for m in ahead.metrics)
+
+
+def test_a_compile_that_fails_in_the_background_raises_in_train(monkeypatch):
+  """The chunk's compile runs on train()'s background thread; its error is train()'s."""
+  compile_lowered = tracecache.Program.compile_lowered
+
+  def failing(self, lowered):
+    if self.name == "chunk":
+      raise RuntimeError("RESOURCE_EXHAUSTED: compiling the chunk")
+    compile_lowered(self, lowered)
+  monkeypatch.setattr(tracecache.Program, "compile_lowered", failing)
+  with pytest.raises(RuntimeError, match="RESOURCE_EXHAUSTED: compiling the chunk"):
+    train.train(TINY, seeds=SEEDS, compile_ahead=True)
 
 
 PROGRAMS = ("init", "chunk", "evaluate")
