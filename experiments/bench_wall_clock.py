@@ -112,6 +112,8 @@ def run_once(args: list[str], *, work: Path, cache: str, time_limit: float,
     record.update({k: s.get(k) for k in ("env_steps", "wall_seconds", "time_breakdown",
                                          "seconds_to_first_chunk", "train_seconds",
                                          "eval_return_mean_per_seed", "trace_cache")})
+    if "compile_ahead" in s:   # --compile-ahead: each background compile's seconds
+      record["compile_ahead"] = s["compile_ahead"]
     record["chunk_share_post_compile"] = post_compile_share(s)
   elif (out / "metrics.jsonl").exists():   # killed or failed: how far it got, and the
     lines = (out / "metrics.jsonl").read_text().splitlines()   # breakdown to its last line
