@@ -420,11 +420,14 @@ def env_variant(env: str) -> str:
 
 def variant_config(env: str, variant: str, arm: str, a: argparse.Namespace):
   """The config of one arm of a variant on `env` at the budget of imitation_check.py's
-  flags `a` (backend, steps, eval_every, seed, utd, num_envs, hidden; demos and buffer if
-  given)."""
+  flags `a` (backend, steps, eval_every, seed, utd, num_envs, hidden; demos, buffer and
+  checkpoint_every if given: without checkpoint_every, no checkpoints)."""
   over = VARIANTS[variant]
   base = {"env": {"name": env, "backend": a.backend}, "total_steps": a.steps,
-          "eval_every": a.eval_every, "checkpoint_every": 0, "num_demos": 1, "seed": a.seed}
+          "eval_every": a.eval_every, "num_demos": 1, "seed": a.seed,
+          # checkpoints do not change a run's numbers (the bitwise resume tests), so they
+          # tag no cell: a check stopped by a signal resumes from its last one when rerun
+          "checkpoint_every": getattr(a, "checkpoint_every", None) or 0}
   if getattr(a, "demos", None):
     base["demos"] = a.demos
   budget = {k: v for k, v in (("utd_ratio", a.utd), ("num_envs", a.num_envs),

@@ -13,6 +13,13 @@
 #        runs only those arms (sac-env-reward:swil; a scaled arm: VARIANT:swil+zero+flipped+x1/256). Run dirs (metrics.jsonl) come back
 #        even when CELL_S cuts a run, with the final policies (policy/) of the runs that ended:
 #        `imitation_check.py --render-only --work DIR/runs` makes their behaviour figure.
+#        CKPT=STEPS checkpoints each program every STEPS env steps (--checkpoint-every): at
+#        CELL_S the program saves the chunk in flight and exits, KILL_S (default 10) seconds
+#        before SIGKILL, and the same command on the same warm machine resumes it from
+#        WORK (an absolute path; default /tmp/runs; a lent device keeps the checkout's
+#        ignored paths between calls: WORK=$PWD/runs/gpu), e.g. a 1M-step humanoid check
+#        over two calls: CKPT=100000 KILL_S=120 CELL_S=450 WORK=$PWD/runs/gpu ... imitation
+#        VARIANT, twice.
 #   bash experiments/gpu_session.sh sac halfcheetah,ant
 #        experiments/bench_sac_vs_brax.py: per env, ours (defaults and VARIANTS, default
 #        policy-delay-1; 2 seeds in one program) and Brax's SAC (seeds 0 and 1), one process
@@ -84,19 +91,20 @@ case "$what" in
     tar czf "$OUT/table1.tgz" -C /tmp/res table1 ;;
   imitation)
     export XLA_PYTHON_CLIENT_PREALLOCATE=false
-    mkdir -p /tmp/res/logs /tmp/runs
+    W=${WORK:-/tmp/runs}
+    mkdir -p /tmp/res/logs "$W"
     for spec in ${1//,/ }; do
       v=${spec%%:*}; arms=${ARMS:-swil,zero,flipped}
       [[ $spec == *:* ]] && arms=${spec#*:}
-      timeout -k 10 "${CELL_S:-540}" python3 experiments/imitation_check.py --env "${ENV:-hopper}" \
+      timeout -k "${KILL_S:-10}" "${CELL_S:-540}" python3 experiments/imitation_check.py --env "${ENV:-hopper}" \
         --variants "$v" --num-envs "${NUM_ENVS:-16}" --arms "${arms//+/,}" --one-program --utd "${UTD:-1}" --hidden "${HIDDEN:-256}" --steps "${STEPS:-300000}" ${BUFFER:+--buffer "$BUFFER"} ${SEED:+--seed "$SEED"} \
-        --seeds "${SEEDS:-2}" --eval-every "${EVAL_EVERY:-25000}" --results /tmp/res \
-        --work /tmp/runs > "/tmp/res/logs/$v.log" 2>&1 &
+        ${CKPT:+--checkpoint-every "$CKPT"} --seeds "${SEEDS:-2}" --eval-every "${EVAL_EVERY:-25000}" --results /tmp/res \
+        --work "$W" >> "/tmp/res/logs/$v.log" 2>&1 &
     done
     wait
     tail -n 4 /tmp/res/logs/*.log
-    (cd /tmp && tar czf "$OUT/imitation.tgz" res \
-      $(cd /tmp && find runs -maxdepth 2 \( -name '*.json*' -o -name 'events*' -o -name policy \))) ;;
+    (cd "$(dirname "$W")" && tar czf "$OUT/imitation.tgz" -C /tmp res -C "$(dirname "$W")" \
+      $(find "$(basename "$W")" -maxdepth 2 \( -name '*.json*' -o -name 'events*' -o -name policy \))) ;;
   sac)
     export XLA_PYTHON_CLIENT_PREALLOCATE=false
     R=/tmp/res/sac; mkdir -p "$R"

@@ -39,7 +39,8 @@ over them (`--cpu-devices`, swil_jax/cpu_devices.py: ~2x faster per chunk on thi
 machine; the same maths, other float rounding).
 
 Writes, per (variant, arm), a cell JSON + run dir under experiments/results/imitation/
-(skipped when it exists, so an interrupted check resumes); per variant with all three
+(skipped when it exists, so an interrupted check resumes: with `--checkpoint-every` a
+stopped program continues from its last checkpoint, else from its start); per variant with all three
 arms `experiments/results/imitation_check_<env>_<platform>[_<variant>].json` (the
 CHECK_VARIANT has no suffix) and a PNG of the arms beside it; and
 experiments/results/imitation_ablation.md, the table of every variant's swil arm.
@@ -48,6 +49,7 @@ Pass criteria: swil mean normalized >= 0.70 and both controls <= 0.40.
 import argparse
 import dataclasses
 import math
+import sys
 import json
 import time
 from pathlib import Path
@@ -56,7 +58,7 @@ from typing import Optional
 import jax
 import numpy as np
 
-from swil_jax import config, cpu_devices, fileio, presets
+from swil_jax import config, cpu_devices, fileio, preempt, presets
 from swil_jax import demos as demos_lib
 
 if __package__:   # python -m experiments.<script>, or imported as experiments.<script>
@@ -108,9 +110,16 @@ def run_arms_program(env: str, variant: str, arms: list[str], a: argparse.Namesp
   print(f"[run] {name} seeds={a.seeds} reward_factors={factors} env_reward_factors="
         f"{env_factors} resume={resume}", flush=True)
   t0 = time.time()
-  result = common.train.train(cfg, seeds=a.seeds, reward_factors=factors,
-                              env_reward_factors=env_factors, out_dir=str(run_dir),
-                              resume=resume, progress=True)
+  try:
+    result = common.train.train(cfg, seeds=a.seeds, reward_factors=factors,
+                                env_reward_factors=env_factors, out_dir=str(run_dir),
+                                resume=resume, progress=True)
+  except preempt.TrainingStopped as e:   # SIGTERM / SIGINT: the chunk in flight was logged
+    again = ("the same command resumes it from its last checkpoint" if e.progress_saved
+             else "the same command starts it again (--checkpoint-every N keeps progress)")
+    print(f"[stopped] {name} after chunk {e.chunk}: {e}; {again} (its run directory: "
+          f"{run_dir})", file=sys.stderr, flush=True)
+    sys.exit(e.exit_code)
   wall = time.time() - t0
   summary = json.loads((run_dir / "summary.json").read_text())
   stored = json.loads((run_dir / "config.json").read_text())
@@ -547,6 +556,11 @@ def main() -> None:
                  help="replay capacity in transitions (default: the cpu preset's 100k; "
                       "standard SAC's is 1M); tags the cells (-b<thousands>k)")
   p.add_argument("--eval-every", type=int, default=25_000)
+  p.add_argument("--checkpoint-every", type=int, default=0, metavar="STEPS",
+                 help="checkpoint each program every STEPS env steps (default 0: none). A "
+                      "check stopped by SIGTERM or SIGINT then saves the chunk in flight "
+                      "and exits 0, and the same command resumes it (the same numbers as "
+                      "a run that was not stopped); tags no cell")
   p.add_argument("--results", default="experiments/results")
   p.add_argument("--work", default="runs/imitation")
   p.add_argument("--render-only", action="store_true",
@@ -577,6 +591,9 @@ def main() -> None:
       p.error(f"unknown variant {v!r}; valid: {', '.join(common.VARIANTS)}")
   if a.buffer is not None and a.buffer < 1:
     p.error(f"--buffer must be >= 1 transition, got {a.buffer}")
+  if a.checkpoint_every < 0:
+    p.error(f"--checkpoint-every must be >= 0 env steps (0: no checkpoints), "
+            f"got {a.checkpoint_every}")
   arms = a.arms.split(",")
   for arm in arms:
     try:

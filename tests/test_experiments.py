@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from swil_jax import config
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -200,11 +202,46 @@ def test_run_curves_reads_arms_and_a_cut_run(tmp_path):
   assert list(arms) == ["swil"] and arms["swil"]["last_evals"]["mean_per_seed"] == [0.6, 0.8]
 
 
-def test_a_replay_below_one_transition_is_refused_by_name():
+@pytest.mark.parametrize("flag,message", [
+    (["--buffer", "0"], "--buffer must be >= 1 transition, got 0"),
+    (["--checkpoint-every", "-5"], "--checkpoint-every must be >= 0 env steps"),
+])
+def test_a_checks_bad_budget_is_refused_by_name(flag, message):
   r = subprocess.run([sys.executable, "experiments/imitation_check.py", "--env", "hopper",
-                      "--buffer", "0"], capture_output=True, text=True, cwd=ROOT)
+                      *flag], capture_output=True, text=True, cwd=ROOT)
   assert r.returncode == 2
-  assert "--buffer must be >= 1 transition, got 0" in r.stderr
+  assert message in r.stderr
+
+
+def test_a_stopped_check_exits_with_trains_code_and_writes_no_cell(tmp_path, monkeypatch,
+                                                                   capsys):
+  """--checkpoint-every reaches the runs' config; a program that train() stopped on a
+  signal (TrainingStopped) exits with its code (0 when the last chunk was checkpointed)
+  and leaves no cell JSON, so the same command resumes it instead of skipping it."""
+  import argparse
+  from experiments import common, imitation_check as ic
+  from swil_jax import preempt
+  a = argparse.Namespace(backend="mjx", steps=300_000, eval_every=25_000, seed=0, utd=1.0,
+                         num_envs=None, hidden=64, buffer=None, seeds=2, checkpoint_every=50_000)
+  assert common.variant_config("hopper", common.CHECK_VARIANT, "swil", a).checkpoint_every == 50_000
+  assert ic.budget_tag(a) == "_utd1-300k-h64"   # checkpoints change no numbers: no tag
+  seen, saved = {}, [True, False]
+
+  def stopped(cfg, **kw):
+    seen.update(kw, checkpoint_every=cfg.checkpoint_every)
+    raise preempt.TrainingStopped("stopped by SIGTERM", signum=15, chunk=7,
+                                  progress_saved=saved.pop(0))
+  monkeypatch.setattr(common.train, "train", stopped)
+  cells = tmp_path / "imitation"
+  for code in (0, 128 + 15):   # checkpointed; not (checkpoint_every=0)
+    with pytest.raises(SystemExit) as e:
+      ic.run_arms_program("hopper", common.CHECK_VARIANT, ["swil", "zero"], a, cells,
+                          tmp_path / "work")
+    assert e.value.code == code
+  assert seen["checkpoint_every"] == 50_000 and seen["reward_factors"] == [1.0, 0.0]
+  err = capsys.readouterr().err
+  assert "after chunk 7" in err and "resumes it from its last checkpoint" in err
+  assert not cells.exists() or not list(cells.glob("*.json"))
 
 
 def test_provenance_takes_the_carried_commit_and_says_whether_the_tree_is_clean(monkeypatch):
