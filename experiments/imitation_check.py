@@ -115,8 +115,10 @@ def run_arms_program(env: str, variant: str, arms: list[str], a: argparse.Namesp
                                 env_reward_factors=env_factors, out_dir=str(run_dir),
                                 resume=resume, progress=True)
   except preempt.TrainingStopped as e:   # SIGTERM / SIGINT: the chunk in flight was logged
-    again = ("the same command resumes it from its last checkpoint" if e.progress_saved
-             else "the same command starts it again (--checkpoint-every N keeps progress)")
+    again = ("rerun this check's command: it resumes the program from its last checkpoint "
+             "and writes its cells" if e.progress_saved
+             else "rerun this check's command: it starts the program again "
+                  "(--checkpoint-every N keeps progress)")
     print(f"[stopped] {name} after chunk {e.chunk}: {e}; {again} (its run directory: "
           f"{run_dir})", file=sys.stderr, flush=True)
     sys.exit(e.exit_code)

@@ -240,7 +240,7 @@ def test_a_stopped_check_exits_with_trains_code_and_writes_no_cell(tmp_path, mon
     assert e.value.code == code
   assert seen["checkpoint_every"] == 50_000 and seen["reward_factors"] == [1.0, 0.0]
   err = capsys.readouterr().err
-  assert "after chunk 7" in err and "resumes it from its last checkpoint" in err
+  assert "after chunk 7" in err and "resumes the program from its last checkpoint" in err
   assert not cells.exists() or not list(cells.glob("*.json"))
 
 
