@@ -48,13 +48,11 @@ def test_the_table_follows_the_result_files(tmp_path, monkeypatch):
       commits = cells[6].split(", ")
       assert cells[4].startswith("`python ") and cells[5], row
       assert commits and all(len(c) == 7 and int(c, 16) >= 0 for c in commits), row
-  assert ("| hopper | the imitation check, 4 arms in 2 programs of the same seeds: 2 seeds, 300k "
-          "env steps, 16 envs, UTD 1, SAC nets 64x64, replay 100k | SWIL 0.66 / 1.07, zeroed "
-          "0.00 / 0.02, "
-          "flipped 0.00 / 0.00, SAC 0.53 / 0.11 | check passes, vs SAC passes | "
-          "`python experiments/imitation_check.py --env hopper --variants "
-          "authors-unit-weight-relabel-spectral-norm --arms swil,zero --one-program "
-          "--cpu-devices 2` | CPU | 343f53d, 78df7ce |") in table
+  assert ("| hopper | the imitation check, 4 arms in one program: 2 seeds, 300k env steps, "
+          "16 envs, UTD 1, SAC nets 64x64, replay 100k | SWIL 0.66 / 0.02, zeroed 0.00 / 0.00, "
+          "flipped 0.00 / 0.00, SAC 1.18 / 1.09 | check fails, vs SAC fails | "
+          "`python experiments/imitation_check.py --env hopper --one-program --cpu-devices 2` "
+          "| CPU | 7d9f84b |") in table
   # another set of seeds and another replay are named in the row
   assert ("| hopper | the imitation check, 4 arms in one program: 2 seeds (2-3), 300k env steps, "
           "16 envs, UTD 1, SAC nets 64x64, replay 100k | SWIL 0.81 / 0.81,") in table
@@ -70,7 +68,7 @@ def test_the_table_follows_the_result_files(tmp_path, monkeypatch):
   d["arms"]["swil"]["normalized_per_seed"][0] = 0.5
   f.write_text(json.dumps(d))
   changed = rt.markdown_table()
-  assert "SWIL 0.50 / 1.07" in changed and changed != table
+  assert "SWIL 0.50 / 0.02" in changed and changed != table
   assert rt.readme_with_table(README.read_text()) != README.read_text()
 
 
