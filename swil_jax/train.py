@@ -479,7 +479,8 @@ class _CompileAhead:
   (init's abstract output state), which on a one-device layout is the program the call
   with the arrays uses.
 
-  `wait(name)` blocks until that program is compiled (raising its compile's error there);
+  `wait(name)` blocks until that program is compiled (raising its compile's error there, or
+  that of a program before it, after which none is compiled);
   `seconds[name]`: each compile's own duration (summary.json's `compile_ahead`), beside the
   time_breakdown's compile_<name>, which holds the caller's lowering and its wait only.
   """
@@ -497,15 +498,19 @@ class _CompileAhead:
                      daemon=True).start()
 
   def _compile(self, lowered: list) -> None:
-    for p, lo in lowered:
+    for i, (p, lo) in enumerate(lowered):
       t = time.perf_counter()
       try:
         p.compile_lowered(lo)
       except BaseException as e:  # noqa: BLE001 -- raised on the caller's thread by wait()
-        self._errors[p.name] = e
+        # train() raises it at its next wait: the programs after it are not compiled
+        for q, _ in lowered[i:]:
+          self._errors[q.name] = e
+          self._done[q.name].set()
+        return
       finally:
         self.seconds[p.name] = time.perf_counter() - t
-        self._done[p.name].set()
+      self._done[p.name].set()
 
   def wait(self, name: str) -> None:
     self._done[name].wait()

@@ -111,7 +111,7 @@ def test_flag_names_are_the_field_names():
   fields = {"--" + leaf.name for leaf in config.leaf_fields(config.TrainConfig())}
   own = {"-h", "--help", "--env", "--backend", "--preset", "--seeds", "--out", "--resume",
          "--config", "--wandb", "--no-progress", "--distributed", "--controls", "--cpu-devices",
-         "--compile-cache", "--no-compile-cache"}
+         "--compile-cache", "--no-compile-cache", "--compile-ahead"}
   assert flags == fields | own
   assert {"--reward.scale", "--sac.alpha_lr", "--env.episode_length", "--num_envs",
           "--reward.form", "--reward.standardize", "--baselines.dac_reward"} <= flags

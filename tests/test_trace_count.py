@@ -112,16 +112,19 @@ def test_the_loop_one_chunk_ahead_logs_what_the_loop_that_waits_logs(tmp_path_fa
 
 
 def test_a_compile_that_fails_in_the_background_raises_in_train(monkeypatch):
-  """The chunk's compile runs on train()'s background thread; its error is train()'s."""
-  compile_lowered = tracecache.Program.compile_lowered
+  """The chunk's compile runs on train()'s background thread; its error is train()'s, and
+  the evaluation program after it is not compiled."""
+  compile_lowered, compiled = tracecache.Program.compile_lowered, []
 
   def failing(self, lowered):
+    compiled.append(self.name)
     if self.name == "chunk":
       raise RuntimeError("RESOURCE_EXHAUSTED: compiling the chunk")
     compile_lowered(self, lowered)
   monkeypatch.setattr(tracecache.Program, "compile_lowered", failing)
   with pytest.raises(RuntimeError, match="RESOURCE_EXHAUSTED: compiling the chunk"):
     train.train(TINY, seeds=SEEDS, compile_ahead=True)
+  assert "chunk" in compiled and "evaluate" not in compiled
 
 
 PROGRAMS = ("init", "chunk", "evaluate")
