@@ -322,10 +322,7 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequen
   if run is not None:   # for the disk-full messages
     run.state_bytes = runlog.state_bytes(state)
   with timing.part("compile_chunk"):
-    if ahead is not None:
-      ahead.wait("chunk")
-    else:
-      prog.chunk.compile(state, prog.experts)
+    _compiled(ahead, prog.chunk, state, prog.experts)
   # (without `ahead`, _run_chunks compiles the evaluation program while the first chunk runs)
 
   state, returns, done = _run_chunks(prog, state, lines, run, runs=runs,
@@ -338,9 +335,8 @@ def _train_impl(cfg: TrainConfig, *, seeds: int, reward_factors: Optional[Sequen
     _stop_at_boundary(stop, run, state, done, sched)   # raises TrainingStopped
   if returns is None and start_chunk >= sched.num_chunks:
     # Resumed a finished run (e.g. killed while saving the policy): redo its final eval.
-    if ahead is not None:
-      with timing.part("compile_evaluate"):
-        ahead.wait("evaluate")
+    with timing.part("compile_evaluate"):
+      _compiled(ahead, prog.evaluate, state, _eval_keys(prog, 0))
     with timing.part("evaluations"):
       returns = _evaluate(prog, state, sched.num_chunks)
 
@@ -520,15 +516,25 @@ class _CompileAhead:
 
 def _compile_ahead(prog: _Program, abstract: Any, timing: Any) -> Optional[_CompileAhead]:
   """train(compile_ahead=True): the chunk and evaluation programs compiling in the
-  background (`_CompileAhead`) on a one-device layout of one process; None on the others, whose programs are compiled for
-  the placed state's shardings (train() then compiles them in turn). `timing.notes
-  ["compile_ahead"]` (summary.json): each background compile's seconds."""
+  background (`_CompileAhead`) on a one-device layout of one process; None on the others,
+  whose programs are compiled for the placed state's shardings (train() then compiles them
+  in turn). `timing.notes["compile_ahead"]` (summary.json): each background compile's
+  seconds."""
   if prog.layout.mode != "single" or jax.process_count() > 1:
     return None
   ahead = _CompileAhead([(prog.chunk, (abstract, prog.experts)),
                          (prog.evaluate, (abstract, _eval_keys(prog, 0)))], timing)
   timing.notes["compile_ahead"] = lambda: {k: round(v, 3) for k, v in ahead.seconds.items()}
   return ahead
+
+
+def _compiled(ahead: Optional[_CompileAhead], program: tracecache.Program, *args) -> None:
+  """`program` compiled: waited for where `ahead` compiles it, else compiled here for
+  arguments like `args`."""
+  if ahead is not None:
+    ahead.wait(program.name)
+  else:
+    program.compile(*args)
 
 
 def _restore_or_init(prog: _Program, run: Any, abstract: Any, *, resume: bool,
@@ -764,10 +770,7 @@ def _run_chunks(prog: _Program, state: LearnerState, lines: list[dict], run: Any
     nonlocal eval_compiled
     if not eval_compiled and (ahead is None or evaluating):
       with timing.part("compile_evaluate"):
-        if ahead is not None:
-          ahead.wait("evaluate")
-        else:
-          prog.evaluate.compile(s, _eval_keys(prog, 0))
+        _compiled(ahead, prog.evaluate, s, _eval_keys(prog, 0))
       eval_compiled = True
 
   flight: Optional[_InFlight] = None
